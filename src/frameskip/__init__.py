@@ -1,0 +1,35 @@
+"""FrameSkip: importance-based frame selection for robot-policy (VLA) training."""
+
+from frameskip.api import BatchResult, prune, score_and_prune_batch
+from frameskip.config import (
+    PRESETS,
+    FrameSkipConfig,
+    ImportanceConfig,
+    PruningConfig,
+    preset,
+)
+from frameskip.cues.tpi import GaussianPrior, GMMPrior, fit_gmm_prior
+from frameskip.prune import RetainedView, remap
+from frameskip.scoring import FrameScores, score_trajectory, vac_for_trajectory
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "PRESETS",
+    "BatchResult",
+    "FrameScores",
+    "FrameSkipConfig",
+    "GMMPrior",
+    "GaussianPrior",
+    "ImportanceConfig",
+    "PruningConfig",
+    "RetainedView",
+    "__version__",
+    "fit_gmm_prior",
+    "preset",
+    "prune",
+    "remap",
+    "score_and_prune_batch",
+    "score_trajectory",
+    "vac_for_trajectory",
+]

@@ -1,0 +1,216 @@
+"""The public entry points: score one trajectory, prune it, and do both for many at once."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from frameskip.config import resolve_config
+from frameskip.cues.avi import action_scale as _action_scale
+from frameskip.cues.tpi import ProgressPrior
+from frameskip.prune import RetainedView, check_ratio, prune_batch
+from frameskip.scoring import FrameScores, as_actions, score_batch
+from frameskip.segments import Segments
+
+
+def prune(
+    scores: FrameScores | np.ndarray,
+    actions: np.ndarray,
+    ratio: float,
+    *,
+    gripper_dims: Sequence[int] | None = None,
+    config=None,
+    action_scale: np.ndarray | None = None,
+    episode_index: int = 0,
+) -> np.ndarray:
+    """Retained frame indices of one trajectory at ``ratio``: sorted, unique, int64.
+
+    ``scores`` is a one-trajectory :class:`FrameScores` or a (T,) combined-score array;
+    ``actions`` (T, D) gives the forced keeps (first, last, gripper transitions, top action
+    change) when the config preserves transitions. ``episode_index`` seeds ``random``.
+    """
+    check_ratio(ratio)
+    combined = scores.combined if isinstance(scores, FrameScores) else np.asarray(scores, float)
+    if combined.ndim != 1 or combined.size == 0:
+        raise ValueError(
+            f"trajectory {episode_index}: scores must be a non-empty 1-D array, got shape "
+            f"{combined.shape}"
+        )
+    actions = as_actions(actions)
+    if actions.shape[0] != combined.size:
+        raise ValueError(
+            f"trajectory {episode_index}: {combined.size} scores but {actions.shape[0]} actions"
+        )
+    segments = Segments.from_lengths([combined.size], [episode_index])
+    views = prune_batch(
+        combined,
+        actions,
+        segments,
+        [ratio],
+        gripper_dims=gripper_dims,
+        config=config,
+        action_scale_=action_scale,
+    )
+    return views[float(ratio)].indices
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Scores of every trajectory and one :class:`RetainedView` per ratio (``result[0.2]``)."""
+
+    scores: FrameScores
+    views: dict[float, RetainedView]
+
+    def __getitem__(self, ratio: float) -> RetainedView:
+        try:
+            return self.views[float(ratio)]
+        except KeyError:
+            raise KeyError(f"ratio {ratio} was not computed; have {sorted(self.views)}") from None
+
+    @property
+    def ratios(self) -> list[float]:
+        return sorted(self.views)
+
+
+CHUNK_FRAMES = 1 << 17
+"""Frames per work unit of the batch path (whole trajectories; cache-friendly)."""
+
+
+def default_threads() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def score_and_prune_batch(
+    actions: np.ndarray,
+    lengths: Sequence[int] | np.ndarray,
+    ratios: Sequence[float],
+    *,
+    gripper_dims: Sequence[int] | None = None,
+    config=None,
+    vac: np.ndarray | None = None,
+    tpi_prior: ProgressPrior | None = None,
+    episode_indices: Sequence[int] | None = None,
+    action_scale: np.ndarray | None = None,
+    threads: int | None = None,
+) -> BatchResult:
+    """Score and prune many trajectories for several ratios in one vectorised pass.
+
+    Args:
+        actions: (N, D) the trajectories' actions concatenated; ``lengths`` (E,) sum to N.
+        ratios: retention ratios in (0, 1].
+        vac: optional (N,) raw VAC per frame (see :func:`frameskip.vac_for_trajectory`).
+        episode_indices: (E,) ids used in error messages and to seed ``random``
+            (default 0..E-1).
+        action_scale: per-dimension divisor; None derives it from the config over all rows.
+        threads: worker threads over chunks of whole trajectories (default: usable CPUs).
+            Results do not depend on it.
+    Returns:
+        :class:`BatchResult`; equal to ``prune(score_trajectory(...))`` per trajectory when
+        ``action_scale`` is given (or scaling is ``none``).
+    """
+    cfg = resolve_config(config)
+    ratios = [check_ratio(r) for r in ratios]
+    if not ratios:
+        raise ValueError("give at least one retention ratio")
+    actions = as_actions(actions)
+    segments = Segments.from_lengths(lengths, episode_indices)
+    if segments.n_trajectories == 0:
+        raise ValueError("no trajectories given (lengths is empty)")
+    if actions.shape[0] != segments.n_frames:
+        raise ValueError(
+            f"actions have {actions.shape[0]} rows but the lengths sum to {segments.n_frames}"
+        )
+    if vac is not None:
+        vac = np.asarray(vac, dtype=np.float64)
+        if vac.shape != (segments.n_frames,):
+            raise ValueError(f"vac must have shape ({segments.n_frames},), got {vac.shape}")
+    if action_scale is None:
+        action_scale = _action_scale(actions, cfg.importance.action_scaling)
+
+    fields = ("avi", "vac", "tpi", "combined", "action_change", "gripper", "transitions")
+    bounds = _chunk_bounds(segments, CHUNK_FRAMES)
+    if len(bounds) > 1:  # workers write their chunk of the scores in place
+        out = {
+            f: np.empty(segments.n_frames, dtype=bool if f == "transitions" else np.float64)
+            for f in fields
+        }
+
+    def run(lo: int, hi: int) -> dict[float, RetainedView]:
+        a, b = int(segments.offsets[lo]), int(segments.offsets[hi])
+        part = (
+            segments
+            if len(bounds) == 1
+            else Segments.from_lengths(segments.lengths[lo:hi], segments.episode_indices[lo:hi])
+        )
+        scores = score_batch(
+            actions[a:b],
+            part,
+            vac_raw=None if vac is None else vac[a:b],
+            gripper_dims=gripper_dims,
+            tpi_prior=tpi_prior,
+            config=cfg,
+            action_scale_=action_scale,
+        )
+        views = prune_batch(
+            scores.combined,
+            actions[a:b],
+            part,
+            ratios,
+            gripper_dims=gripper_dims,
+            config=cfg,
+            action_scale_=action_scale,
+            change=scores.action_change,
+            transitions=scores.transitions if gripper_dims is not None else None,
+        )
+        if len(bounds) == 1:
+            return scores, views
+        for f in fields:
+            out[f][a:b] = getattr(scores, f)
+        return None, views
+
+    n_threads = min(threads or default_threads(), len(bounds))
+    if n_threads <= 1:
+        parts = [run(lo, hi) for lo, hi in bounds]
+    else:
+        with ThreadPoolExecutor(n_threads) as pool:
+            parts = list(pool.map(lambda b: run(*b), bounds))
+    if len(parts) == 1:
+        scores, views = parts[0]
+        return BatchResult(scores=scores, views=views)
+    scores = FrameScores(segments=segments, **out)
+    return BatchResult(scores=scores, views=_concat_views([v for _, v in parts], segments, ratios))
+
+
+def _chunk_bounds(segments: Segments, chunk_frames: int) -> list[tuple[int, int]]:
+    """Trajectory ranges [lo, hi) of about ``chunk_frames`` frames each."""
+    cuts = np.searchsorted(
+        segments.offsets, np.arange(chunk_frames, segments.n_frames, chunk_frames)
+    )
+    edges = np.unique(np.concatenate([[0], cuts, [segments.n_trajectories]]))
+    return [(int(lo), int(hi)) for lo, hi in zip(edges[:-1], edges[1:])]
+
+
+def _concat_views(
+    parts: list[dict[float, RetainedView]], segments: Segments, ratios: list[float]
+) -> dict[float, RetainedView]:
+    views = {}
+    for ratio in ratios:
+        chunks = [p[ratio] for p in parts]
+        if ratio == 1.0:
+            indices = segments.t
+        else:
+            indices = np.concatenate([v.indices for v in chunks])
+        counts = np.concatenate([np.diff(v.offsets) for v in chunks])
+        offsets = np.zeros(counts.size + 1, dtype=np.int64)
+        np.cumsum(counts, out=offsets[1:])
+        views[ratio] = RetainedView(
+            ratio=ratio, indices=indices, offsets=offsets, achieved=counts / segments.lengths
+        )
+    return views

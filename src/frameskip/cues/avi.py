@@ -1,0 +1,112 @@
+"""Action variation importance: ``AVI(t) = ||a_t - a_{t-1}|| + lambda * MeanVar(a_{t+1..t+k})``."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from frameskip.segments import Segments
+
+
+def action_scale(actions: np.ndarray, scaling: str) -> np.ndarray | None:
+    """Per-dimension divisor (D,) for ``scaling`` in none | std | range, or None for none.
+
+    Computed over the rows given (pass a whole dataset for dataset-wide statistics).
+    Dimensions with zero spread get divisor 1 (left as stored).
+    """
+    if scaling == "none":
+        return None
+    if scaling == "std":
+        spread = actions.std(axis=0)
+    elif scaling == "range":
+        spread = actions.max(axis=0) - actions.min(axis=0)
+    else:
+        raise ValueError(f"unknown action scaling {scaling!r}; valid: none, std, range")
+    return np.where(spread > 0, spread, 1.0)
+
+
+def action_change(actions: np.ndarray, segments: Segments) -> tuple[np.ndarray, np.ndarray]:
+    """Norm of the action difference to the previous frame, per frame.
+
+    Args:
+        actions: (N, D) float64, trajectories concatenated.
+    Returns:
+        ``(padded, raw)``, both (N,): ``raw[t] = ||a_t - a_{t-1}||`` with ``raw[0] = 0``;
+        ``padded`` equals raw except that frame 0 takes frame 1's value (0 when T = 1).
+    """
+    n = segments.n_frames
+    raw = np.zeros(n)
+    if n > 1:
+        diff = actions[1:] - actions[:-1]
+        raw[1:] = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+    starts = segments.starts
+    raw[starts] = 0.0
+    padded = raw.copy()
+    long_enough = segments.lengths >= 2
+    padded[starts[long_enough]] = raw[starts[long_enough] + 1]
+    return padded, raw
+
+
+def lookahead_mean_variance(
+    actions: np.ndarray, segments: Segments, k: int, change: np.ndarray | None = None
+) -> np.ndarray:
+    """Population variance of ``a_{t+1..t+k}`` per dimension, averaged over dimensions: (N,).
+
+    The window is truncated at the trajectory's end; fewer than 2 frames give 0.
+    Computed from pairwise differences, ``var = (1/c^2) sum_{i<j} ||a_i - a_j||^2 / D`` over
+    the window's c frames, so each lag costs one pass over the actions. ``change`` (the raw
+    action change of :func:`action_change`) saves the lag-1 pass when given.
+    """
+    n, d = actions.shape
+    lag_sq = []  # lag_sq[lag-1][t] = ||a_{t+lag} - a_t||^2, zero-padded past the end
+    for lag in range(1, k):
+        sq = np.zeros(n + k)
+        if lag == 1 and change is not None:
+            sq[: n - 1] = np.square(change[1:])
+        elif n > lag:
+            diff = actions[lag:] - actions[:-lag]
+            sq[: n - lag] = np.einsum("ij,ij->i", diff, diff)
+        lag_sq.append(sq)
+    # Full windows: pairs (t+i, t+i+lag), i = 1 .. k - lag.
+    total = np.zeros(n)
+    for lag, sq in enumerate(lag_sq, start=1):
+        for i in range(1, k - lag + 1):
+            total += sq[i : i + n]
+    var = total / (k * k * d)
+    # Truncated windows near each trajectory's end: recompute those few rows.
+    short = _rows_near_end(segments, k)
+    if short.size:
+        count = np.minimum(segments.lengths[segments.seg[short]] - 1 - segments.t[short], k)
+        sub = np.zeros(short.size)
+        for lag, sq in enumerate(lag_sq, start=1):
+            for i in range(1, k - lag + 1):
+                sub += np.where(count >= i + lag, sq[short + i], 0.0)
+        v = sub / (np.maximum(count, 1) ** 2 * d)
+        v[count < 2] = 0.0
+        var[short] = v
+    return var
+
+
+def _rows_near_end(segments: Segments, k: int) -> np.ndarray:
+    """Flat positions of the last k frames of every trajectory (fewer when T < k), sorted."""
+    ends = segments.offsets[1:]
+    back = np.minimum(segments.lengths, k)
+    rows = (
+        np.repeat(ends, back)
+        - (np.arange(back.sum()) - np.repeat(np.cumsum(back) - back, back))
+        - 1
+    )
+    return np.sort(rows)
+
+
+def avi(
+    actions: np.ndarray,
+    segments: Segments,
+    *,
+    k: int = 3,
+    lam: float = 0.1,
+    change: np.ndarray | None = None,
+) -> np.ndarray:
+    """Raw (unnormalised) AVI per frame: (N,). ``change`` is the padded action change, if known."""
+    if change is None:
+        change, _ = action_change(actions, segments)
+    return change + lam * lookahead_mean_variance(actions, segments, k)

@@ -1,0 +1,110 @@
+"""Task-progress importance: a prior density over normalised progress ``p_t = t / (T - 1)``."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from frameskip.segments import Segments
+
+
+def progress(segments: Segments) -> np.ndarray:
+    """``p_t = t / (T - 1)`` per frame in [0, 1]; 0 for a one-frame trajectory. (N,)."""
+    denom = np.maximum(segments.lengths - 1, 1)[segments.seg]
+    return segments.t / denom
+
+
+class ProgressPrior(Protocol):
+    """Anything with a density over progress values in [0, 1]."""
+
+    def density(self, p: np.ndarray) -> np.ndarray: ...
+
+    def to_dict(self) -> dict: ...
+
+
+@dataclass(frozen=True)
+class GaussianPrior:
+    """``exp(-(p - 0.5)^2 / sigma2)``: assumes critical stages sit mid-trajectory."""
+
+    sigma2: float = 0.2
+    center: float = 0.5
+
+    def density(self, p: np.ndarray) -> np.ndarray:
+        return np.exp(-((np.asarray(p, dtype=np.float64) - self.center) ** 2) / self.sigma2)
+
+    def to_dict(self) -> dict:
+        return {"kind": "gaussian", "sigma2": self.sigma2, "center": self.center}
+
+
+@dataclass(frozen=True)
+class GMMPrior:
+    """1-D Gaussian mixture ``q(p) = sum_m w_m N(p; mu_m, var_m)`` over progress."""
+
+    weights: tuple[float, ...]
+    means: tuple[float, ...]
+    variances: tuple[float, ...]
+
+    def density(self, p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p, dtype=np.float64)[..., None]
+        w = np.asarray(self.weights)
+        mu = np.asarray(self.means)
+        var = np.asarray(self.variances)
+        comp = np.exp(-((p - mu) ** 2) / (2 * var)) / np.sqrt(2 * np.pi * var)
+        return comp @ w
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": "gmm",
+            "weights": list(self.weights),
+            "means": list(self.means),
+            "variances": list(self.variances),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> GMMPrior:
+        return cls(tuple(data["weights"]), tuple(data["means"]), tuple(data["variances"]))
+
+
+def fit_gmm_prior(
+    progress_values: Sequence[float] | np.ndarray, n_components: int = 3, seed: int = 0
+) -> GMMPrior:
+    """Fit a seeded 1-D GMM (scikit-learn) to stage-centre progress values in [0, 1].
+
+    Needs at least ``n_components`` distinct values. A tiny variance floor (``reg_covar``
+    1e-4) keeps repeated values from collapsing a component to a spike.
+    """
+    from sklearn.mixture import GaussianMixture
+
+    values = np.asarray(progress_values, dtype=np.float64).ravel()
+    if values.size == 0 or not np.isfinite(values).all():
+        raise ValueError("GMM-TPI needs finite stage-centre progress values; got none or NaN")
+    if values.min() < 0 or values.max() > 1:
+        raise ValueError(
+            f"stage-centre progress values must lie in [0, 1], got {values.min()}..{values.max()}"
+        )
+    distinct = np.unique(values).size
+    if distinct < n_components:
+        raise ValueError(
+            f"GMM-TPI with {n_components} components needs at least {n_components} distinct "
+            f"stage-centre progress values, got {distinct}"
+        )
+    gmm = GaussianMixture(
+        n_components=n_components, covariance_type="full", random_state=seed, reg_covar=1e-4
+    )
+    gmm.fit(values[:, None])
+    order = np.argsort(gmm.means_.ravel())
+    return GMMPrior(
+        weights=tuple(float(x) for x in gmm.weights_[order]),
+        means=tuple(float(x) for x in gmm.means_.ravel()[order]),
+        variances=tuple(float(x) for x in gmm.covariances_.ravel()[order]),
+    )
+
+
+def tpi_raw(segments: Segments, prior: ProgressPrior) -> np.ndarray:
+    """``q(p_t) / max_s q(p_s)`` within each trajectory: (N,) (before min-max normalisation)."""
+    q = prior.density(progress(segments))
+    peak = np.maximum.reduceat(q, segments.starts)
+    return np.divide(q, peak[segments.seg], out=np.zeros_like(q), where=peak[segments.seg] > 0)

@@ -1,0 +1,258 @@
+"""Ratio-aware pruning: which frames of each trajectory a compressed view keeps.
+
+For a trajectory of T frames and retention ratio r:
+
+- ``K_r = min(T, max(K_min, floor(r * T)))``; r = 1.0 keeps every frame.
+- Forced set F (with ``preserve_transitions``): frame 0, frame T-1, gripper transitions and
+  the ``ceil(fraction * T)`` frames with the largest non-zero ``||a_t - a_{t-1}||``.
+- Candidates ``S = {t : I(t) >= Quantile(I, 1 - r)}``; count repair keeps F plus the
+  highest-importance other candidates up to K_r, or adds frames in descending importance
+  when there are too few. Because S is a prefix of the importance ranking, the result is
+  exactly *F plus the top (K_r - |F|) other frames by importance*, ties to the earlier frame;
+  it is computed that way, for all ratios from one ranking. |F| > K_r keeps F alone.
+- Optional gap filling (``max_gap``): evenly spaced frames are inserted into every gap
+  between consecutive retained frames wider than max_gap, never duplicating an index.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from frameskip.config import FrameSkipConfig, resolve_config
+from frameskip.cues.avi import action_change, action_scale
+from frameskip.cues.gripper import gripper_transitions, normalise_dims
+from frameskip.segments import Segments, check_finite
+
+_EPS = 1e-9  # guards floor/ceil of products like 0.29 * 100 against rounding
+
+
+@dataclass(frozen=True)
+class RetainedView:
+    """Retained frames of many trajectories at one ratio.
+
+    ``indices`` (M,) int64 are timesteps within each trajectory, trajectories concatenated;
+    ``offsets`` (E + 1,) delimit them. ``achieved`` (E,) is |kept| / T per trajectory.
+    """
+
+    ratio: float
+    indices: np.ndarray
+    offsets: np.ndarray
+    achieved: np.ndarray
+
+    def trajectory(self, i: int) -> np.ndarray:
+        return self.indices[self.offsets[i] : self.offsets[i + 1]]
+
+
+def check_ratio(ratio: float) -> float:
+    ok = isinstance(ratio, (int, float, np.floating)) and not isinstance(ratio, bool)
+    if not ok or not math.isfinite(ratio) or not 0.0 < ratio <= 1.0:
+        raise ValueError(f"retention ratio must be in (0, 1], got {ratio!r}")
+    return float(ratio)
+
+
+def target_counts(lengths: np.ndarray, ratio: float, k_min: int) -> np.ndarray:
+    """``K_r = min(T, max(K_min, floor(r * T)))`` per trajectory: (E,) int64."""
+    check_ratio(ratio)
+    if ratio == 1.0:
+        return lengths.copy()
+    k = np.floor(ratio * lengths + _EPS).astype(np.int64)
+    return np.minimum(lengths, np.maximum(k_min, k))
+
+
+def forced_mask(
+    actions: np.ndarray,
+    segments: Segments,
+    *,
+    gripper_dims: tuple[int, ...] | None,
+    fraction: float,
+    transition_tol: float,
+    change: np.ndarray | None = None,
+    transitions: np.ndarray | None = None,
+) -> np.ndarray:
+    """Boolean (N,): frames that every view keeps (first, last, transitions, top action change).
+
+    ``actions`` are scaled as for scoring; ``change`` (raw, 0 at frame 0) and ``transitions``
+    may be passed when already computed.
+    """
+    if change is None:
+        _, change = action_change(actions, segments)
+    forced = np.zeros(segments.n_frames, dtype=bool)
+    forced[segments.starts] = True
+    forced[segments.offsets[1:] - 1] = True
+    if transitions is None and gripper_dims is not None:
+        transitions = gripper_transitions(actions, segments, gripper_dims, transition_tol)
+    if transitions is not None:
+        forced |= transitions
+    if fraction > 0:
+        n_top = np.ceil(fraction * segments.lengths - _EPS).astype(np.int64)
+        rank = segments.rank_within(change)
+        forced |= (rank < n_top[segments.seg]) & (change > 0)
+    return forced
+
+
+def random_keys(segments: Segments, seed: int) -> np.ndarray:
+    """Uniform [0, 1) keys from a counter hash of (seed, episode, t): (N,).
+
+    Reproducible per seed and episode, independent of how trajectories are batched.
+    """
+    ep = segments.episode_indices[segments.seg].astype(np.uint64)
+    x = (
+        np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15)
+        ^ ep * np.uint64(0xBF58476D1CE4E5B9)
+        ^ segments.t.astype(np.uint64) * np.uint64(0x94D049BB133111EB)
+    )
+    for shift, mult in ((30, 0xBF58476D1CE4E5B9), (27, 0x94D049BB133111EB)):
+        x = (x ^ (x >> np.uint64(shift))) * np.uint64(mult)
+    x ^= x >> np.uint64(31)
+    return (x >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+
+
+def fill_gaps(
+    positions: np.ndarray, seg: np.ndarray, max_gap: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Insert evenly spaced positions so that no gap between consecutive retained frames of
+    the same trajectory exceeds ``max_gap``.
+
+    Args:
+        positions: (M,) sorted flat frame positions; seg: (M,) their trajectory.
+    Returns:
+        (positions, seg) with the inserted frames, sorted, unique.
+    """
+    if positions.size < 2:
+        return positions, seg
+    gap = np.diff(positions)
+    same = seg[1:] == seg[:-1]
+    m = np.where(same & (gap > max_gap), (gap + max_gap - 1) // max_gap - 1, 0)
+    total = int(m.sum())
+    if total == 0:
+        return positions, seg
+    which = np.repeat(np.arange(gap.size), m)
+    first = np.cumsum(m) - m
+    j = np.arange(total) - first[which] + 1
+    inserted = positions[which] + (j * gap[which]) // (m[which] + 1)
+    out = np.concatenate([positions, inserted])
+    out_seg = np.concatenate([seg, seg[which]])
+    order = np.argsort(out, kind="stable")
+    return out[order], out_seg[order]
+
+
+def select_views(
+    ranking_key: np.ndarray,
+    forced: np.ndarray | None,
+    segments: Segments,
+    ratios: Sequence[float],
+    *,
+    k_min: int,
+    max_gap: int | None,
+) -> dict[float, RetainedView]:
+    """Retained views for several ratios from one ranking. ``forced`` None means no forced set."""
+    ratios = [check_ratio(r) for r in ratios]
+    rank = n_forced = None
+    if any(r < 1.0 for r in ratios):
+        key = ranking_key if forced is None else np.where(forced, np.inf, ranking_key)
+        rank = segments.rank_within(key)
+        n_forced = segments.count(forced) if forced is not None else 0
+    views = {}
+    for ratio in ratios:
+        if ratio == 1.0:  # the identity view
+            positions, counts = None, segments.lengths
+            indices = segments.t
+        else:
+            keep_n = np.maximum(target_counts(segments.lengths, ratio, k_min), n_forced)
+            positions = np.flatnonzero(rank < keep_n[segments.seg])
+            counts = keep_n
+            if max_gap is not None:
+                positions, seg = fill_gaps(positions, segments.seg[positions], max_gap)
+                counts = np.bincount(seg, minlength=segments.n_trajectories)
+            indices = segments.t[positions]
+        offsets = np.zeros(segments.n_trajectories + 1, dtype=np.int64)
+        np.cumsum(counts, out=offsets[1:])
+        views[ratio] = RetainedView(
+            ratio=ratio, indices=indices, offsets=offsets, achieved=counts / segments.lengths
+        )
+    return views
+
+
+def prune_batch(
+    combined: np.ndarray,
+    actions: np.ndarray,
+    segments: Segments,
+    ratios: Sequence[float],
+    *,
+    gripper_dims: Sequence[int] | None = None,
+    config: FrameSkipConfig | str | None = None,
+    action_scale_: np.ndarray | None = None,
+    change: np.ndarray | None = None,
+    transitions: np.ndarray | None = None,
+) -> dict[float, RetainedView]:
+    """Prune many trajectories (laid out by ``segments``) for several ratios.
+
+    Args:
+        combined: (N,) final importance per frame.
+        actions: (N, D) raw actions (scaled here as the config says, for the forced set).
+        change, transitions: the scaled raw action change and gripper transitions when the
+            caller already computed them with the same config.
+    """
+    cfg = resolve_config(config)
+    pcfg = cfg.pruning
+    if pcfg.selection == "random":
+        key, forced = random_keys(segments, pcfg.seed), None
+    else:
+        key = np.asarray(combined, dtype=np.float64)
+        if key.shape != (segments.n_frames,):
+            raise ValueError(f"scores must have shape ({segments.n_frames},), got {key.shape}")
+        check_finite(key, segments, "importance score")
+        forced = None
+        if pcfg.preserve_transitions:
+            forced = _forced_for_config(
+                actions, segments, gripper_dims, cfg, action_scale_, change, transitions
+            )
+    return select_views(key, forced, segments, ratios, k_min=pcfg.k_min, max_gap=pcfg.max_gap)
+
+
+def _forced_for_config(actions, segments, gripper_dims, cfg, scale, change, transitions):
+    actions = np.asarray(actions, dtype=np.float64)
+    if actions.ndim == 1:
+        actions = actions[:, None]
+    if actions.shape[0] != segments.n_frames:
+        raise ValueError(
+            f"actions have {actions.shape[0]} rows but the scores cover {segments.n_frames} frames"
+        )
+    dims = normalise_dims(gripper_dims, actions.shape[1])
+    if change is None:
+        check_finite(actions, segments, "action")
+        if scale is None:
+            scale = action_scale(actions, cfg.importance.action_scaling)
+        scaled = actions if scale is None else actions / scale
+        _, change = action_change(scaled, segments)
+    if transitions is None and dims is not None:
+        transitions = gripper_transitions(
+            actions, segments, dims, cfg.importance.gripper_transition_tol
+        )
+    return forced_mask(
+        actions,
+        segments,
+        gripper_dims=dims,
+        fraction=cfg.pruning.action_change_fraction,
+        transition_tol=cfg.importance.gripper_transition_tol,
+        change=change,
+        transitions=transitions,
+    )
+
+
+def remap(retained: np.ndarray, t):
+    """First retained timestep >= t, else the last retained one. Vectorised over t.
+
+    ``retained`` must be sorted, unique and non-empty.
+    """
+    retained = np.asarray(retained)
+    if retained.size == 0:
+        raise ValueError("remap needs at least one retained frame")
+    pos = np.searchsorted(retained, t, side="left")
+    pos = np.minimum(pos, retained.size - 1)
+    out = retained[pos]
+    return int(out) if np.ndim(out) == 0 else out

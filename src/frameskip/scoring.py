@@ -1,0 +1,261 @@
+"""Per-frame importance: the normalised cues, their weighted sum and the gripper factor.
+
+``combined = base`` without the factor, else ``(base + floor) * (1 + boost * g)``, where
+``base = alpha*AVI^ + beta*VAC^ + gamma*TPI^`` over the enabled cues and ``g`` is
+:func:`frameskip.cues.gripper_change` over the declared gripper dims or, when none are
+declared, the fallback ``g = min-max normalised ||a_t - a_{t-1}||`` (AVI's first term).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from frameskip.config import FrameSkipConfig, resolve_config
+from frameskip.cues.avi import action_change, action_scale, lookahead_mean_variance
+from frameskip.cues.gripper import gripper_signal, normalise_dims
+from frameskip.cues.tpi import GaussianPrior, ProgressPrior, tpi_raw
+from frameskip.cues.vac import sample_frames, vac_from_features
+from frameskip.segments import Segments, check_finite
+
+UNIFORM = 1.0
+"""Value of a normalised component that is constant within a trajectory."""
+
+
+@dataclass(frozen=True)
+class FrameScores:
+    """Scores of one or many trajectories, frames concatenated (see ``segments``).
+
+    ``avi``, ``vac``, ``tpi`` are the min-max normalised components in [0, 1] (each is
+    computed even when the config leaves it out of ``combined``); ``combined`` is the final
+    importance; ``action_change`` is ``||a_t - a_{t-1}||`` (0 at frame 0); ``gripper`` is g(t);
+    ``transitions`` marks gripper-transition frames (all false without declared dims).
+    All arrays are (N,); for a single trajectory N = T.
+    """
+
+    segments: Segments
+    avi: np.ndarray
+    vac: np.ndarray
+    tpi: np.ndarray
+    combined: np.ndarray
+    action_change: np.ndarray
+    gripper: np.ndarray
+    transitions: np.ndarray
+
+    def __len__(self) -> int:
+        return self.segments.n_frames
+
+    def trajectory(self, i: int) -> FrameScores:
+        """The scores of the i-th trajectory (by position) as a one-trajectory FrameScores."""
+        lo, hi = int(self.segments.offsets[i]), int(self.segments.offsets[i + 1])
+        one = Segments.from_lengths([hi - lo], [int(self.segments.episode_indices[i])])
+        cut = {
+            name: getattr(self, name)[lo:hi]
+            for name in ("avi", "vac", "tpi", "combined", "action_change", "gripper", "transitions")
+        }
+        return FrameScores(segments=one, **cut)
+
+
+def as_actions(actions: np.ndarray, what: str = "actions") -> np.ndarray:
+    """Actions as a (N, D) float64 array; 1-D input is taken as D = 1."""
+    arr = np.asarray(actions, dtype=np.float64)
+    if arr.ndim == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2:
+        raise ValueError(f"{what} must have shape (T, D), got {arr.shape}")
+    return arr
+
+
+def score_batch(
+    actions: np.ndarray,
+    segments: Segments,
+    *,
+    vac_raw: np.ndarray | None = None,
+    gripper_dims: Sequence[int] | None = None,
+    tpi_prior: ProgressPrior | None = None,
+    config: FrameSkipConfig | str | None = None,
+    action_scale_: np.ndarray | None = None,
+) -> FrameScores:
+    """Score many trajectories at once (no Python loop over frames or trajectories).
+
+    Args:
+        actions: (N, D) actions of all trajectories, concatenated in ``segments`` order.
+        vac_raw: optional (N,) raw VAC per frame (e.g. from :func:`vac_for_trajectory`);
+            None means no visual features, so VAC is uniform.
+        gripper_dims: action dimensions of the gripper(s); negative counts from the end.
+        tpi_prior: the progress prior; None uses the config's Gaussian prior.
+        action_scale_: per-dimension divisor (D,); None derives it from the config's
+            ``action_scaling`` over the given actions.
+    """
+    cfg = resolve_config(config).importance
+    actions = as_actions(actions)
+    if actions.shape[0] != segments.n_frames:
+        raise ValueError(
+            f"actions have {actions.shape[0]} rows but the lengths sum to {segments.n_frames}"
+        )
+    check_finite(actions, segments, "action")
+    dims = normalise_dims(gripper_dims, actions.shape[1])
+    raw_actions = actions
+    scale = (
+        action_scale_ if action_scale_ is not None else action_scale(actions, cfg.action_scaling)
+    )
+    if scale is not None:
+        actions = actions / scale
+
+    change, raw_change = action_change(actions, segments)
+    variance = lookahead_mean_variance(actions, segments, cfg.avi_window, change=raw_change)
+    avi_raw = change + cfg.avi_lambda * variance
+    avi_n = segments.minmax(avi_raw, UNIFORM)
+
+    if vac_raw is None:
+        vac_n = np.full(segments.n_frames, UNIFORM)
+    else:
+        vac_raw = np.asarray(vac_raw, dtype=np.float64)
+        if vac_raw.shape != (segments.n_frames,):
+            raise ValueError(f"vac_raw must have shape ({segments.n_frames},), got {vac_raw.shape}")
+        check_finite(vac_raw, segments, "VAC value")
+        vac_n = segments.minmax(vac_raw, UNIFORM)
+
+    prior = resolve_prior(tpi_prior, cfg)
+    tpi_n = segments.minmax(tpi_raw(segments, prior), UNIFORM)
+
+    base = np.zeros(segments.n_frames)
+    for used, weight, comp in (
+        (cfg.use_avi, cfg.alpha, avi_n),
+        (cfg.use_vac, cfg.beta, vac_n),
+        (cfg.use_tpi, cfg.gamma, tpi_n),
+    ):
+        if used:
+            base += weight * comp
+
+    if dims is not None:
+        g, transitions = gripper_signal(raw_actions, segments, dims, cfg.gripper_transition_tol)
+    else:
+        g = segments.minmax(change, 0.0)
+        transitions = np.zeros(segments.n_frames, dtype=bool)
+    if cfg.gripper_factor:
+        combined = (base + cfg.gripper_floor) * (1.0 + cfg.gripper_boost * g)
+    else:
+        combined = base
+    return FrameScores(
+        segments=segments,
+        avi=avi_n,
+        vac=vac_n,
+        tpi=tpi_n,
+        combined=combined,
+        action_change=raw_change,
+        gripper=g,
+        transitions=transitions,
+    )
+
+
+def resolve_prior(prior: ProgressPrior | None, cfg) -> ProgressPrior:
+    """The prior to use: the one given, else the config's Gaussian; GMM needs a fitted prior."""
+    if prior is not None:
+        return prior
+    if cfg.tpi_prior == "gmm":
+        raise ValueError(
+            "importance.tpi_prior is 'gmm' but no fitted prior was given; pass "
+            "tpi_prior=frameskip.fit_gmm_prior(...) (or annotations to the cache builder)"
+        )
+    return GaussianPrior(sigma2=cfg.tpi_sigma2)
+
+
+def vac_for_trajectory(
+    features: np.ndarray,
+    actions: np.ndarray,
+    *,
+    frames: np.ndarray | None = None,
+    config: FrameSkipConfig | str | None = None,
+    action_scale_: np.ndarray | None = None,
+    episode_index: int = 0,
+) -> np.ndarray:
+    """Raw VAC (T,) of one trajectory from its visual features.
+
+    ``features`` is (T, F) for every frame (the sampled rows are used), or (S, F) for the
+    frames listed in ``frames``. Actions are scaled as the config says before differencing.
+    """
+    cfg = resolve_config(config).importance
+    actions = as_actions(actions)
+    t_len = actions.shape[0]
+    one = Segments.from_lengths([t_len], [episode_index])
+    feats = np.asarray(features, dtype=np.float64)
+    if feats.ndim != 2:
+        raise ValueError(
+            f"trajectory {episode_index}: visual features must be 2-D, got {feats.shape}"
+        )
+    if frames is None:
+        if feats.shape[0] != t_len:
+            raise ValueError(
+                f"trajectory {episode_index}: {feats.shape[0]} visual feature rows for "
+                f"{t_len} frames; pass frames= when features cover sampled frames only"
+            )
+        frames = sample_frames(t_len, cfg.vac_max_frames)
+        feats = feats[frames]
+        check_rows = frames
+    else:
+        frames = np.asarray(frames, dtype=np.int64)
+        if frames.ndim != 1 or np.any(np.diff(frames) <= 0) or frames[0] < 0 or frames[-1] >= t_len:
+            raise ValueError(
+                f"trajectory {episode_index}: frames must be strictly increasing indices in "
+                f"[0, {t_len}), got {frames.tolist()}"
+            )
+        check_rows = frames
+    bad = ~np.isfinite(feats).all(axis=1)
+    if bad.any():
+        raise ValueError(
+            f"trajectory {episode_index}: non-finite visual feature at frame "
+            f"{int(check_rows[np.argmax(bad)])}; expected finite numbers"
+        )
+    check_finite(actions, one, "action")
+    scale = (
+        action_scale_ if action_scale_ is not None else action_scale(actions, cfg.action_scaling)
+    )
+    if scale is not None:
+        actions = actions / scale
+    return vac_from_features(
+        feats, frames, actions, eps=cfg.vac_eps, clip_percentile=cfg.vac_clip_percentile
+    )
+
+
+def score_trajectory(
+    actions: np.ndarray,
+    *,
+    visual_features: np.ndarray | None = None,
+    visual_frames: np.ndarray | None = None,
+    gripper_dims: Sequence[int] | None = None,
+    tpi_prior: ProgressPrior | None = None,
+    config: FrameSkipConfig | str | None = None,
+    action_scale: np.ndarray | None = None,
+    episode_index: int = 0,
+) -> FrameScores:
+    """Score one trajectory. ``actions`` (T, D); ``visual_features`` (T, F) or (S, F) with
+    ``visual_frames`` (S,). Returns :class:`FrameScores` whose arrays have length T.
+
+    T = 0 raises; T = 1 gives uniform components. Errors name ``episode_index``.
+    """
+    actions = as_actions(actions)
+    if actions.shape[0] == 0:
+        raise ValueError(f"trajectory {episode_index}: no frames (T = 0)")
+    segments = Segments.from_lengths([actions.shape[0]], [episode_index])
+    vac_raw = None
+    if visual_features is not None:
+        vac_raw = vac_for_trajectory(
+            visual_features,
+            actions,
+            frames=visual_frames,
+            config=config,
+            action_scale_=action_scale,
+            episode_index=episode_index,
+        )
+    return score_batch(
+        actions,
+        segments,
+        vac_raw=vac_raw,
+        gripper_dims=gripper_dims,
+        tpi_prior=tpi_prior,
+        config=config,
+        action_scale_=action_scale,
+    )

@@ -1,0 +1,51 @@
+import math
+
+import numpy as np
+import pytest
+
+from frameskip.cues.tpi import GaussianPrior, GMMPrior, fit_gmm_prior, progress, tpi_raw
+from frameskip.segments import Segments
+
+
+def test_progress():
+    seg = Segments.from_lengths([5, 1, 2])
+    np.testing.assert_allclose(progress(seg), [0, 0.25, 0.5, 0.75, 1, 0, 0, 1])
+
+
+def test_gaussian_prior_known_answer():
+    seg = Segments.from_lengths([5])
+    expected = [math.exp(-((p - 0.5) ** 2) / 0.2) for p in (0, 0.25, 0.5, 0.75, 1)]
+    np.testing.assert_allclose(tpi_raw(seg, GaussianPrior(0.2)), expected)
+
+
+def test_gmm_prior_density_is_normalised_to_peak_within_trajectory():
+    prior = GMMPrior(weights=(0.5, 0.5), means=(0.2, 0.8), variances=(0.01, 0.01))
+    seg = Segments.from_lengths([11])
+    tpi = tpi_raw(seg, prior)
+    assert tpi.max() == pytest.approx(1.0)
+    assert np.argmax(tpi) in (2, 8)
+    assert tpi[5] < 0.2
+
+
+def test_fit_gmm_prior_finds_stage_clusters_and_is_seeded():
+    rng = np.random.default_rng(0)
+    values = np.clip(np.concatenate([rng.normal(c, 0.02, 40) for c in (0.2, 0.5, 0.85)]), 0, 1)
+    a, b = fit_gmm_prior(values, 3, seed=0), fit_gmm_prior(values, 3, seed=0)
+    assert a == b
+    np.testing.assert_allclose(a.means, [0.2, 0.5, 0.85], atol=0.02)
+    assert sum(a.weights) == pytest.approx(1.0)
+    assert GMMPrior.from_dict(a.to_dict()) == a
+
+
+@pytest.mark.parametrize(
+    "values, message",
+    [
+        ([], "got none"),
+        ([0.1, np.nan, 0.3], "got none or NaN"),
+        ([0.1, 1.2, 0.5], r"\[0, 1\]"),
+        ([0.3, 0.3, 0.6], "at least 3 distinct"),
+    ],
+)
+def test_fit_gmm_prior_rejects_bad_values(values, message):
+    with pytest.raises(ValueError, match=message):
+        fit_gmm_prior(values, 3)
