@@ -4,7 +4,9 @@ from frameskip.cli import main
 
 
 def test_demo_prints_a_summary_per_ratio():
-    result = CliRunner().invoke(main, ["demo", "-n", "6", "--ratios", "0.2,1.0"])
+    result = CliRunner().invoke(
+        main, ["demo", "--synthetic", "--episodes", "6", "--ratios", "0.2,1.0"]
+    )
     assert result.exit_code == 0, result.output
     assert "6 synthetic trajectories" in result.output
     lines = [line for line in result.output.splitlines() if "│" in line]
@@ -13,9 +15,91 @@ def test_demo_prints_a_summary_per_ratio():
 
 
 def test_demo_rejects_bad_ratios_and_presets():
-    bad = CliRunner().invoke(main, ["demo", "--ratios", "0.2,abc"])
+    bad = CliRunner().invoke(main, ["demo", "--synthetic", "--ratios", "0.2,abc"])
     assert bad.exit_code != 0 and "expected numbers" in bad.output
-    bad = CliRunner().invoke(main, ["demo", "--ratios", "1.5"])
+    bad = CliRunner().invoke(main, ["demo", "--synthetic", "--ratios", "1.5"])
     assert bad.exit_code != 0 and "ratio must be in (0, 1]" in str(bad.exception) + bad.output
-    bad = CliRunner().invoke(main, ["demo", "--preset", "nope"])
+    bad = CliRunner().invoke(main, ["demo", "--synthetic", "--preset", "nope"])
     assert bad.exit_code != 0 and "random" in bad.output
+
+
+def test_score_then_info(lerobot_v30_real, tmp_path):
+    out = tmp_path / "cache"
+    result = CliRunner().invoke(
+        main, ["score", str(lerobot_v30_real), "--ratios", "0.2,0.5", "--out", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    assert "8 episodes" in result.output and f"cache: {out}" in result.output
+    assert "failures: 0" in result.output
+    rows = {line.split("│")[1].strip() for line in result.output.splitlines() if "│" in line}
+    assert {"0.2", "0.5", "1"} <= rows
+    info = CliRunner().invoke(main, ["info", str(out)])
+    assert info.exit_code == 0 and "preset full" in info.output
+
+
+def test_score_refuses_a_mismatched_cache_and_force_rebuilds(lerobot_v30, tmp_path):
+    out = str(tmp_path / "c")
+    assert CliRunner().invoke(main, ["score", str(lerobot_v30), "--out", out]).exit_code == 0
+    bad = CliRunner().invoke(main, ["score", str(lerobot_v30), "--out", out, "--preset", "avi"])
+    assert (
+        bad.exit_code == 1
+        and "does not match" in bad.output
+        or "built for something else" in bad.output
+    )
+    ok = CliRunner().invoke(
+        main, ["score", str(lerobot_v30), "--out", out, "--preset", "avi", "--force"]
+    )
+    assert ok.exit_code == 0, ok.output
+    assert "preset avi" in ok.output
+
+
+def test_annotate_then_score_with_gmm(lerobot_v30, tmp_path):
+    ann = tmp_path / "stages.yaml"
+    result = CliRunner().invoke(
+        main, ["annotate", str(lerobot_v30), "--fraction", "0.5", "--out", str(ann)]
+    )
+    assert result.exit_code == 0, result.output
+    assert "annotated 4 of 8 episodes (8 stage centres)" in result.output
+    from frameskip.annotations import load_annotations
+
+    labels = [s.label for e in load_annotations(ann).episodes for s in e.stages]
+    assert labels == ["grasp", "release"] * 4
+    scored = CliRunner().invoke(
+        main,
+        [
+            "score",
+            str(lerobot_v30),
+            "--tpi",
+            "gmm",
+            "--annotations",
+            str(ann),
+            "--out",
+            str(tmp_path / "c"),
+        ],
+    )
+    assert scored.exit_code == 0, scored.output
+    assert "TPI: gmm" in scored.output
+    missing = CliRunner().invoke(
+        main, ["score", str(lerobot_v30), "--tpi", "gmm", "--out", str(tmp_path / "d")]
+    )
+    assert missing.exit_code == 1 and "no stage annotations" in missing.output
+
+
+def test_annotate_needs_gripper_dims(robomimic_hdf5, tmp_path, pick_place):
+    from frameskip.demo_data import write_lerobot_v30_dataset
+
+    root = write_lerobot_v30_dataset(
+        tmp_path / "ds", pick_place, action_names=[f"a{i}" for i in range(7)]
+    )
+    result = CliRunner().invoke(main, ["annotate", str(root), "--out", str(tmp_path / "a.yaml")])
+    assert result.exit_code == 1 and "pass --gripper-dims" in result.output
+    result = CliRunner().invoke(
+        main, ["annotate", str(root), "--gripper-dims", "-1", "--out", str(tmp_path / "a.yaml")]
+    )
+    assert result.exit_code == 0, result.output
+
+
+def test_score_bad_dataset(tmp_path):
+    (tmp_path / "empty").mkdir()
+    result = CliRunner().invoke(main, ["score", str(tmp_path / "empty")])
+    assert result.exit_code == 1 and "expected one of" in result.output

@@ -1,6 +1,11 @@
 """FrameSkip: importance-based frame selection for robot-policy (VLA) training."""
 
+__version__ = "0.1.0"  # defined first: submodules read it
+
+# ruff: noqa: E402
+
 from frameskip.api import BatchResult, prune, score_and_prune_batch
+from frameskip.cache import Cache, CacheError, CacheMismatchError
 from frameskip.config import (
     PRESETS,
     FrameSkipConfig,
@@ -12,11 +17,12 @@ from frameskip.cues.tpi import GaussianPrior, GMMPrior, fit_gmm_prior
 from frameskip.prune import RetainedView, remap
 from frameskip.scoring import FrameScores, score_trajectory, vac_for_trajectory
 
-__version__ = "0.1.0"
-
 __all__ = [
     "PRESETS",
     "BatchResult",
+    "Cache",
+    "CacheError",
+    "CacheMismatchError",
     "FrameScores",
     "FrameSkipConfig",
     "GMMPrior",

@@ -201,3 +201,39 @@ def make_annotations(
             ]
         }
     )
+
+
+def propose_from_gripper(
+    actions_per_episode: Iterable[tuple[int, np.ndarray]],
+    gripper_dims: Iterable[int],
+    *,
+    tol: float = 0.05,
+) -> tuple[Annotations, list[int]]:
+    """Propose stage centres at gripper transitions, for a person to review or use as is.
+
+    Each run of consecutive transition frames (a declared gripper dimension moving by more
+    than ``tol`` of its range) is one event, placed at the run's middle frame. Events
+    alternate ``grasp`` / ``release``, starting with ``grasp`` (demonstrations start with
+    the gripper open). Returns the annotations and the ids of episodes with no transition
+    (left out).
+    """
+    from frameskip.cues.gripper import gripper_transitions, normalise_dims
+    from frameskip.segments import Segments
+
+    items, skipped = [], []
+    for episode, actions in actions_per_episode:
+        actions = np.asarray(actions, dtype=np.float64)
+        dims = normalise_dims(list(gripper_dims), actions.shape[1])
+        seg = Segments.from_lengths([actions.shape[0]], [episode])
+        moving = gripper_transitions(actions, seg, dims, tol)
+        frames = np.flatnonzero(moving)
+        if frames.size == 0:
+            skipped.append(int(episode))
+            continue
+        runs = np.split(frames, np.flatnonzero(np.diff(frames) > 1) + 1)
+        stages = [
+            (int(run[len(run) // 2]), "grasp" if i % 2 == 0 else "release")
+            for i, run in enumerate(runs)
+        ]
+        items.append((int(episode), int(actions.shape[0]), stages))
+    return make_annotations(items), skipped

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -99,6 +100,7 @@ def score_and_prune_batch(
     episode_indices: Sequence[int] | None = None,
     action_scale: np.ndarray | None = None,
     threads: int | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> BatchResult:
     """Score and prune many trajectories for several ratios in one vectorised pass.
 
@@ -111,6 +113,7 @@ def score_and_prune_batch(
         action_scale: per-dimension divisor; None derives it from the config over all rows.
         threads: worker threads over chunks of whole trajectories (default: usable CPUs).
             Results do not depend on it.
+        progress: called with the number of frames finished so far, after each chunk.
     Returns:
         :class:`BatchResult`; equal to ``prune(score_trajectory(...))`` per trajectory when
         ``action_scale`` is given (or scaling is ``none``).
@@ -142,7 +145,9 @@ def score_and_prune_batch(
             for f in fields
         }
 
-    def run(lo: int, hi: int) -> dict[float, RetainedView]:
+    lock, finished = threading.Lock(), [0]
+
+    def run(lo: int, hi: int) -> tuple[FrameScores | None, dict[float, RetainedView]]:
         a, b = int(segments.offsets[lo]), int(segments.offsets[hi])
         part = (
             segments
@@ -170,10 +175,16 @@ def score_and_prune_batch(
             transitions=scores.transitions if gripper_dims is not None else None,
         )
         if len(bounds) == 1:
-            return scores, views
-        for f in fields:
-            out[f][a:b] = getattr(scores, f)
-        return None, views
+            done = b
+        else:
+            for f in fields:
+                out[f][a:b] = getattr(scores, f)
+            with lock:
+                finished[0] += b - a
+                done = finished[0]
+        if progress is not None:
+            progress(done)
+        return (scores if len(bounds) == 1 else None), views
 
     n_threads = min(threads or default_threads(), len(bounds))
     if n_threads <= 1:

@@ -2,17 +2,23 @@
 
 from __future__ import annotations
 
+import contextlib
+import math
+import os
 import time
+from pathlib import Path
 
 import click
 import numpy as np
 from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from frameskip import __version__
 from frameskip.config import PRESETS, FrameSkipConfig, preset
 
 DEFAULT_RATIOS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 1.0)
+console = Console()
 
 
 def _parse_ratios(text: str) -> list[float]:
@@ -22,10 +28,22 @@ def _parse_ratios(text: str) -> list[float]:
         raise click.BadParameter(f"expected numbers like '0.1,0.2,1.0', got {text!r}") from None
 
 
-def _load_config(preset_name: str, config_file: str | None) -> FrameSkipConfig:
-    if config_file is None:
-        return preset(preset_name)
-    return FrameSkipConfig.load(config_file)
+def _parse_dims(text: str | None) -> list[int] | None:
+    if text is None:
+        return None
+    try:
+        return [int(x) for x in text.replace(",", " ").split()]
+    except ValueError:
+        raise click.BadParameter(f"expected integers like '6' or '-1,13', got {text!r}") from None
+
+
+def _load_config(preset_name: str, config_file: str | None, tpi: str | None = None):
+    cfg = preset(preset_name) if config_file is None else FrameSkipConfig.load(config_file)
+    if tpi is not None and tpi != cfg.importance.tpi_prior:
+        data = cfg.to_dict()
+        data["importance"]["tpi_prior"] = tpi
+        cfg = FrameSkipConfig.from_dict(data)
+    return cfg
 
 
 class _Group(click.Group):
@@ -44,41 +62,100 @@ def main() -> None:
     """Score robot-demonstration frames and keep the informative ones."""
 
 
+ratios_option = click.option(
+    "--ratios",
+    default=",".join(map(str, DEFAULT_RATIOS)),
+    show_default=True,
+    help="Retention ratios to precompute (comma separated).",
+)
+preset_option = click.option(
+    "--preset", "preset_name", type=click.Choice(PRESETS), default="full", show_default=True
+)
+config_option = click.option(
+    "--config",
+    "config_file",
+    type=click.Path(exists=True, dir_okay=False),
+    help="YAML/JSON configuration (overrides --preset).",
+)
+
+
 @main.command()
-@click.option("--trajectories", "-n", default=32, show_default=True, help="How many.")
+@click.option(
+    "--root",
+    default="demo-data/pick-place",
+    show_default=True,
+    type=click.Path(file_okay=False),
+    help="Where the demo LeRobot dataset lives.",
+)
+@click.option("--episodes", default=16, show_default=True, help="Episodes of a new dataset.")
+@click.option(
+    "--synthetic",
+    is_flag=True,
+    help="Score in-memory synthetic trajectories instead (no dataset, no lerobot).",
+)
 @click.option("--seed", default=0, show_default=True)
-@click.option("--ratios", default=",".join(map(str, DEFAULT_RATIOS)), show_default=True)
-@click.option("--preset", "preset_name", type=click.Choice(PRESETS), default="full")
-@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False))
-def demo(trajectories: int, seed: int, ratios: str, preset_name: str, config_file: str | None):
-    """Score and prune built-in synthetic pick-and-place trajectories; print a summary."""
+@ratios_option
+@preset_option
+@config_option
+def demo(root, episodes, synthetic, seed, ratios, preset_name, config_file):
+    """The main job on a small default input: create a demo LeRobot v3.0 dataset (once),
+    score it and print the summary."""
+    cfg = _load_config(preset_name, config_file)
+    if synthetic:
+        _synthetic_demo(episodes, seed, _parse_ratios(ratios), cfg)
+        return
+    from frameskip.cache import Cache
+    from frameskip.demo_data import make_lerobot_demo_dataset
+
+    root = Path(root)
+    if not (root / "meta" / "info.json").exists():
+        with console.status(f"creating a {episodes}-episode LeRobot dataset at {root}"):
+            with _quiet_native_output():
+                make_lerobot_demo_dataset(root, n_episodes=episodes, seed=seed)
+        console.print(f"created the demo dataset {root}")
+    start = time.perf_counter()
+    cache = Cache.build(
+        root, config=cfg, ratios=_parse_ratios(ratios), out=root.parent / "cache" / cfg.hash()
+    )
+    _print_summary(cache, time.perf_counter() - start)
+
+
+@contextlib.contextmanager
+def _quiet_native_output():
+    """Silence the video encoder's and datasets' chatter on stderr (file descriptor 2)."""
+    with contextlib.suppress(ImportError):
+        import datasets
+
+        datasets.disable_progress_bars()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def _synthetic_demo(n: int, seed: int, ratios: list[float], cfg) -> None:
     from frameskip.api import score_and_prune_batch
     from frameskip.synthetic import make_set
 
-    cfg = _load_config(preset_name, config_file)
-    data = make_set(trajectories, seed=seed)
+    data = make_set(n, seed=seed)
     start = time.perf_counter()
     result = score_and_prune_batch(
-        data.actions,
-        data.lengths,
-        _parse_ratios(ratios),
-        gripper_dims=data.gripper_dims,
-        config=cfg,
+        data.actions, data.lengths, ratios, gripper_dims=data.gripper_dims, config=cfg
     )
     elapsed = time.perf_counter() - start
-    console = Console()
     table = Table(
-        title=f"{cfg.preset}: {trajectories} synthetic trajectories, "
+        title=f"{cfg.preset}: {n} synthetic trajectories, "
         f"{int(data.lengths.sum())} frames (config {cfg.hash()})"
     )
     for col in ("ratio", "kept frames", "achieved (mean)", "achieved (max)", "grasp+release kept"):
         table.add_column(col, justify="right")
-    offsets = np.concatenate([[0], np.cumsum(data.lengths)])
     for ratio in result.ratios:
         view = result[ratio]
-        kept_events = 0
-        for i in range(len(data.lengths)):
-            kept_events += np.isin(data.events[i], view.trajectory(i)).sum()
+        kept_events = sum(int(np.isin(data.events[i], view.trajectory(i)).sum()) for i in range(n))
         table.add_row(
             f"{ratio:g}",
             f"{view.indices.size}",
@@ -87,7 +164,197 @@ def demo(trajectories: int, seed: int, ratios: str, preset_name: str, config_fil
             f"{kept_events}/{data.events.size}",
         )
     console.print(table)
+    total = int(data.lengths.sum())
     console.print(
         f"scored and pruned in {elapsed * 1000:.1f} ms "
-        f"({offsets[-1] / max(elapsed, 1e-9) / 1e6:.1f} M frames/s)"
+        f"({total / max(elapsed, 1e-9) / 1e6:.1f} M frames/s)"
     )
+
+
+def _open(dataset: str, action_key: str | None, gripper_dims: str | None):
+    from frameskip.sources import open_source
+
+    kwargs = {}
+    if action_key is not None:
+        kwargs["action_key"] = action_key
+    dims = _parse_dims(gripper_dims)
+    if dims is not None:
+        kwargs["gripper_dims"] = dims
+    return open_source(dataset, **kwargs)
+
+
+source_options = [
+    click.option("--action-key", default=None, help="Action column (default: the format's)."),
+    click.option(
+        "--gripper-dims",
+        default=None,
+        help="Gripper action dims, e.g. '6' or '-1' (default: from the dataset's feature names).",
+    ),
+]
+
+
+def _with(options):
+    def wrap(fn):
+        for opt in reversed(options):
+            fn = opt(fn)
+        return fn
+
+    return wrap
+
+
+@main.command()
+@click.argument("dataset", type=click.Path(exists=True))
+@ratios_option
+@preset_option
+@config_option
+@click.option(
+    "--tpi",
+    type=click.Choice(["gaussian", "gmm"]),
+    default=None,
+    help="Progress prior (gmm needs --annotations).",
+)
+@click.option("--annotations", "annotations_file", type=click.Path(exists=True, dir_okay=False))
+@click.option("--out", type=click.Path(file_okay=False), help="Cache directory.")
+@click.option("--force", is_flag=True, help="Rebuild even if a matching cache exists.")
+@click.option("--threads", type=int, default=None, help="Scoring threads (default: all CPUs).")
+@_with(source_options)
+def score(
+    dataset,
+    ratios,
+    preset_name,
+    config_file,
+    tpi,
+    annotations_file,
+    out,
+    force,
+    threads,
+    action_key,
+    gripper_dims,
+):
+    """Score DATASET and cache its retained frames for every ratio.
+
+    DATASET is a LeRobot v3.0 / v2.1 root or a robomimic / LIBERO HDF5 file. Under
+    `torchrun --nproc-per-node N` the episodes are scored across the ranks.
+    """
+    from frameskip.annotations import load_annotations
+    from frameskip.cache import Cache
+    from frameskip.distributed import build_cache, world
+
+    cfg = _load_config(preset_name, config_file, tpi)
+    annotations = load_annotations(annotations_file) if annotations_file else None
+    source = _open(dataset, action_key, gripper_dims)
+    start = time.perf_counter()
+    with world() as group:
+        is_main = group is None or group.rank == 0
+        with Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed:,}/{task.total:,} frames"),
+            TimeElapsedColumn(),
+            console=console,
+            transient=True,
+            disable=not is_main,
+        ) as bar:
+            task = bar.add_task("scoring", total=source.num_frames)
+
+            def progress(stage, done, total):
+                bar.update(task, completed=done, total=total)
+
+            kwargs = dict(
+                config=cfg,
+                ratios=_parse_ratios(ratios),
+                out=out,
+                force=force,
+                annotations=annotations,
+                threads=threads,
+                progress=progress,
+            )
+            cache = (
+                build_cache(source, group=group, **kwargs)
+                if group
+                else Cache.build(source, **kwargs)
+            )
+    if is_main:
+        _print_summary(cache, time.perf_counter() - start)
+
+
+def _print_summary(cache, elapsed: float | None = None) -> None:
+    m = cache.manifest
+    table = Table(
+        title=f"{m['dataset']['name']}: {m['dataset']['episodes']} episodes, "
+        f"{m['dataset']['frames']:,} frames"
+    )
+    for col in ("ratio", "kept frames", "achieved (frames)", "per episode mean", "min", "max"):
+        table.add_column(col, justify="right")
+    for item in sorted(m["achieved"].values(), key=lambda item: item["ratio"]):
+        table.add_row(
+            f"{item['ratio']:g}",
+            f"{item['kept_frames']:,}",
+            f"{item['frame_weighted']:.3f}",
+            f"{item['mean']:.3f}",
+            f"{item['min']:.3f}",
+            f"{item['max']:.3f}",
+        )
+    console.print(table)
+    failures = m.get("failures", [])
+    console.print(f"cache: {cache.path}")
+    vac = m["vac"].get("encoder") or "off (uniform)"
+    console.print(
+        f"preset {m['config']['preset']}  config {m['config_hash']}  "
+        f"dataset {m['dataset']['fingerprint'][:12]}  "
+        f"VAC: {vac}  TPI: {m['tpi_prior']['kind']}"
+    )
+    console.print(
+        f"failures: {len(failures)}"
+        + "".join(f"\n  episode {f['episode']}: {f['reason']}" for f in failures[:20])
+    )
+    if elapsed is not None:
+        t = m.get("timings", {})
+        console.print(
+            f"time: {elapsed:.2f} s (read {t.get('read_s', 0):.2f} s, "
+            f"score {t.get('score_s', 0):.2f} s)"
+        )
+
+
+@main.command()
+@click.argument("cache_dir", type=click.Path(exists=True, file_okay=False))
+def info(cache_dir):
+    """Describe a cache: dataset, config, ratios, achieved ratios, failures."""
+    from frameskip.cache import Cache
+
+    _print_summary(Cache.load(cache_dir))
+
+
+@main.command()
+@click.argument("dataset", type=click.Path(exists=True))
+@click.option("--fraction", default=0.05, show_default=True, help="Share of episodes to annotate.")
+@click.option("--seed", default=0, show_default=True)
+@click.option("--out", required=True, type=click.Path(dir_okay=False), help="YAML or JSON file.")
+@_with(source_options)
+def annotate(dataset, fraction, seed, out, action_key, gripper_dims):
+    """Propose stage-centre annotations (grasp, release) from gripper transitions."""
+    from frameskip.annotations import propose_from_gripper
+
+    if not 0 < fraction <= 1:
+        raise click.BadParameter(f"--fraction must be in (0, 1], got {fraction}")
+    source = _open(dataset, action_key, gripper_dims)
+    if source.gripper_dims is None:
+        raise click.ClickException(
+            f"{source.name}: no gripper dimension is declared in the dataset's action names; "
+            "pass --gripper-dims"
+        )
+    ids = source.episode_ids()
+    n = max(1, math.ceil(fraction * ids.size))
+    chosen = np.sort(np.random.default_rng(seed).choice(ids, size=n, replace=False))
+    table = source.read_actions(chosen.tolist())
+    per_episode = zip(table.episode_indices.tolist(), table.split())
+    annotations, skipped = propose_from_gripper(per_episode, source.gripper_dims)
+    path = annotations.save(out)
+    n_stages = sum(len(e.stages) for e in annotations.episodes)
+    console.print(
+        f"annotated {len(annotations.episodes)} of {ids.size} episodes "
+        f"({n_stages} stage centres) -> {path}"
+    )
+    if skipped:
+        listed = ", ".join(map(str, skipped))
+        console.print(f"no gripper transition in episode(s) {listed}: left out")

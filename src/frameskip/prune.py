@@ -179,7 +179,7 @@ def select_views(
 
 def prune_batch(
     combined: np.ndarray,
-    actions: np.ndarray,
+    actions: np.ndarray | None,
     segments: Segments,
     ratios: Sequence[float],
     *,
@@ -193,7 +193,8 @@ def prune_batch(
 
     Args:
         combined: (N,) final importance per frame.
-        actions: (N, D) raw actions (scaled here as the config says, for the forced set).
+        actions: (N, D) raw actions (scaled here as the config says, for the forced set);
+            None when ``change`` and ``transitions`` are given (re-pruning stored scores).
         change, transitions: the scaled raw action change and gripper transitions when the
             caller already computed them with the same config.
     """
@@ -215,6 +216,18 @@ def prune_batch(
 
 
 def _forced_for_config(actions, segments, gripper_dims, cfg, scale, change, transitions):
+    if actions is None:  # re-pruning stored scores: the stored signals stand in for actions
+        if change is None or transitions is None:
+            raise ValueError("pruning without actions needs the stored change and transitions")
+        return forced_mask(
+            None,
+            segments,
+            gripper_dims=None,
+            fraction=cfg.pruning.action_change_fraction,
+            transition_tol=cfg.importance.gripper_transition_tol,
+            change=change,
+            transitions=transitions,
+        )
     actions = np.asarray(actions, dtype=np.float64)
     if actions.ndim == 1:
         actions = actions[:, None]

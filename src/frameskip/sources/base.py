@@ -1,0 +1,336 @@
+"""The trajectory-source contract: episode metadata, actions and a content fingerprint.
+
+A source reads actions (and optionally low-dimensional state) from a dataset without
+touching images or videos. Every source offers two paths:
+
+* ``read_actions()`` — the fast path: all requested episodes in one vectorised pass, as
+  one ``(N, D)`` float64 array plus per-episode lengths.
+* ``iter_trajectories()`` — one episode at a time, with chosen state columns.
+
+Episodes are always addressed by the dataset's own episode id (``episode_index``), never
+by position, and are returned in ascending episode id order.
+"""
+
+from __future__ import annotations
+
+import abc
+import hashlib
+import json
+import logging
+import os
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "ActionTable",
+    "DatasetNotFoundError",
+    "EpisodeInfo",
+    "SourceError",
+    "SourceKeyError",
+    "Trajectory",
+    "TrajectorySource",
+    "diff_fingerprint_details",
+    "fingerprint_from_details",
+    "gripper_dims_from_names",
+    "normalize_gripper_dims",
+]
+
+
+# --------------------------------------------------------------------------- errors
+
+
+class SourceError(ValueError):
+    """A dataset on disk is malformed or disagrees with itself."""
+
+
+class SourceKeyError(SourceError, KeyError):
+    """A requested column, key or episode does not exist (also a ``KeyError``)."""
+
+    def __str__(self) -> str:  # KeyError would repr() the message
+        return str(self.args[0]) if self.args else ""
+
+
+class DatasetNotFoundError(SourceError, FileNotFoundError):
+    """A dataset root or one of its files is missing (also a ``FileNotFoundError``)."""
+
+
+# --------------------------------------------------------------------------- records
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """Metadata of one episode.
+
+    ``global_from`` is the dataset-wide frame ``index`` of the episode's frame 0
+    (LeRobot ``dataset_from_index``); frame ``t`` of the episode has global index
+    ``global_from + t``.
+    """
+
+    episode_index: int
+    length: int
+    global_from: int
+    task: str | None
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One episode: ``actions`` is ``(T, D)`` float64; each state is ``(T, d)`` float64."""
+
+    info: EpisodeInfo
+    actions: np.ndarray
+    states: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return int(self.actions.shape[0])
+
+
+@dataclass(frozen=True)
+class ActionTable:
+    """Actions of several episodes, concatenated in ascending episode id order.
+
+    ``actions`` is ``(N, D)`` float64 with ``N == lengths.sum()``; ``lengths``,
+    ``episode_indices`` and ``global_from`` are ``(E,)`` int64.
+    """
+
+    actions: np.ndarray
+    lengths: np.ndarray
+    episode_indices: np.ndarray
+    global_from: np.ndarray
+
+    @property
+    def num_episodes(self) -> int:
+        return int(self.lengths.shape[0])
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.actions.shape[0])
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """``(E + 1,)`` int64 row offsets: episode ``k`` is ``actions[offsets[k]:offsets[k+1]]``."""
+        out = np.zeros(self.lengths.shape[0] + 1, dtype=np.int64)
+        np.cumsum(self.lengths, out=out[1:])
+        return out
+
+    def split(self) -> list[np.ndarray]:
+        """Per-episode ``(T_k, D)`` views into ``actions``."""
+        return np.split(self.actions, self.offsets[1:-1])
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def gripper_dims_from_names(names: Sequence[str] | None) -> tuple[int, ...] | None:
+    """Indices of action names containing ``"gripper"`` (case-insensitive); None if none."""
+    if not names:
+        return None
+    dims = tuple(i for i, n in enumerate(names) if "gripper" in str(n).lower())
+    return dims or None
+
+
+def normalize_gripper_dims(
+    dims: int | Sequence[int] | None, action_dim: int, dataset: str
+) -> tuple[int, ...] | None:
+    """Normalise gripper dims against ``action_dim``: negatives count from the end.
+
+    Returns sorted unique non-negative dims, or None for None. Raises ``ValueError``
+    naming ``dataset`` and ``action_dim`` when a dim is out of range.
+    """
+    if dims is None:
+        return None
+    if isinstance(dims, (int, np.integer)):
+        dims = (int(dims),)
+    out: set[int] = set()
+    for d in dims:
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)):
+            raise ValueError(f"{dataset}: gripper dim {d!r} is not an integer")
+        d = int(d)
+        if not -action_dim <= d < action_dim:
+            raise ValueError(
+                f"{dataset}: gripper dim {d} is out of range for action dimension "
+                f"D={action_dim} (valid: {-action_dim}..{action_dim - 1})"
+            )
+        out.add(d % action_dim)
+    return tuple(sorted(out))
+
+
+def select_episode_ids(
+    available: np.ndarray, episodes: Sequence[int] | None, dataset: str
+) -> np.ndarray:
+    """Validate requested episode ids against ``available`` (sorted int64).
+
+    Returns the sorted unique requested ids (all of ``available`` for None). Raises
+    ``SourceKeyError`` naming unknown ids.
+    """
+    if episodes is None:
+        return available
+    req = np.unique(np.asarray(list(episodes), dtype=np.int64))
+    if req.size == 0:
+        raise ValueError(f"{dataset}: empty episode selection")
+    missing = req[~np.isin(req, available)]
+    if missing.size:
+        shown = ", ".join(str(int(m)) for m in missing[:10])
+        raise SourceKeyError(
+            f"{dataset}: unknown episode id(s) {shown}; the dataset has {available.size} "
+            f"episodes with ids {int(available[0])}..{int(available[-1])}"
+        )
+    return req
+
+
+def as_float_matrix(arr: Any, what: str) -> np.ndarray:
+    """Coerce to a C-contiguous 2-D float64 array; 1-D input becomes ``(T, 1)``."""
+    a = np.asarray(arr)
+    if a.ndim == 1:
+        a = a[:, None]
+    if a.ndim != 2:
+        raise ValueError(f"{what}: expected a (T, D) array, got shape {a.shape}")
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def parallel_digest(data: np.ndarray, parts: int = 8) -> bytes:
+    """SHA-256 of ``parts`` equal slices hashed in threads, then of their digests.
+
+    Deterministic for given bytes (the slicing depends only on the length); hashlib
+    releases the GIL, so large arrays hash on every core.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    flat = np.ascontiguousarray(data).reshape(-1).view(np.uint8)
+    slices = np.array_split(flat, parts)
+    with ThreadPoolExecutor(min(parts, os.cpu_count() or 1)) as pool:
+        digests = list(pool.map(lambda part: hashlib.sha256(part).digest(), slices))
+    return hashlib.sha256(b"".join(digests)).digest()
+
+
+def _sha(data: Any) -> str:
+    h = hashlib.blake2b(digest_size=20)
+    h.update(data)
+    return h.hexdigest()
+
+
+def fingerprint_from_details(details: dict) -> str:
+    """The fingerprint digest of a ``fingerprint_details`` mapping."""
+    return _sha(json.dumps(details, sort_keys=True).encode())
+
+
+def diff_fingerprint_details(old: dict, new: dict) -> list[str]:
+    """Human-readable list of the parts in which two ``fingerprint_details`` differ."""
+    labels = {
+        "format": "dataset format",
+        "action_key": "action column",
+        "action_dim": "action dimension",
+        "episodes": "number of episodes",
+        "frames": "number of frames",
+        "lengths_sha": "episode ids or lengths",
+        "actions_sha": "action values",
+    }
+    out = []
+    for key, label in labels.items():
+        if old.get(key) != new.get(key):
+            out.append(f"{label} differ: {old.get(key)!r} != {new.get(key)!r}")
+    return out
+
+
+# --------------------------------------------------------------------------- contract
+
+
+class TrajectorySource(abc.ABC):
+    """Abstract reader of per-episode actions (and state) from one dataset.
+
+    Attributes: ``format`` (``"lerobot-v3.0"``, ``"lerobot-v2.1"``,
+    ``"hdf5-robomimic"``, ``"memory"``), ``root`` (dataset path or None),
+    ``action_key``, ``fps`` (Hz or None), ``camera_keys`` (image/video keys the
+    dataset declares; never read), ``gripper_dims`` (non-negative action dims holding
+    a gripper command, or None), ``action_names`` (one per action dim, or None).
+    """
+
+    format: str
+    root: Path | None
+    action_key: str
+    fps: float | None
+    camera_keys: tuple[str, ...]
+    gripper_dims: tuple[int, ...] | None
+    action_names: tuple[str, ...] | None
+
+    _fingerprint_cache: dict | None = None
+
+    @abc.abstractmethod
+    def episodes(self) -> list[EpisodeInfo]:
+        """All episodes in ascending episode id order (metadata only, no data read)."""
+
+    @abc.abstractmethod
+    def read_actions(self, episodes: Sequence[int] | None = None) -> ActionTable:
+        """Actions of the given episode ids (all if None), sorted by id, in one pass."""
+
+    @abc.abstractmethod
+    def iter_trajectories(
+        self, episodes: Sequence[int] | None = None, state_keys: Sequence[str] = ()
+    ) -> Iterator[Trajectory]:
+        """Yield one ``Trajectory`` per episode id (ascending), with ``state_keys`` read.
+
+        An empty ``state_keys`` falls back to the keys given to the constructor.
+        """
+
+    # ---- conveniences shared by all sources
+
+    @property
+    def name(self) -> str:
+        """A short label for messages: the root path or the format."""
+        return str(self.root) if self.root is not None else f"<{self.format} source>"
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.episodes())
+
+    @property
+    def num_frames(self) -> int:
+        return sum(e.length for e in self.episodes())
+
+    def episode_ids(self) -> np.ndarray:
+        """``(E,)`` int64 episode ids, ascending."""
+        return np.asarray([e.episode_index for e in self.episodes()], dtype=np.int64)
+
+    def fingerprint_details(self, table: ActionTable | None = None) -> dict:
+        """Parts of the content fingerprint, so a mismatch can be explained.
+
+        Keys: ``format``, ``action_key``, ``action_dim``, ``episodes`` (E), ``frames``
+        (N), ``lengths_sha`` (over episode ids and lengths) and ``actions_sha`` (over
+        the float64 action bytes and their shape). Computed once and cached; pass the
+        full ``read_actions()`` table when it is already in hand to avoid a second read.
+        """
+        if self._fingerprint_cache is None:
+            if table is None:
+                table = self.read_actions()
+            ids_lengths = np.ascontiguousarray(
+                np.stack([table.episode_indices, table.lengths], axis=1), dtype="<i8"
+            )
+            actions = np.ascontiguousarray(table.actions, dtype="<f8")
+            h = hashlib.blake2b(digest_size=20)
+            h.update(np.asarray(actions.shape, dtype="<i8").tobytes())
+            h.update(parallel_digest(actions.reshape(-1).view(np.uint8)))
+            self._fingerprint_cache = {
+                "format": self.format,
+                "action_key": self.action_key,
+                "action_dim": int(actions.shape[1]),
+                "episodes": table.num_episodes,
+                "frames": table.num_frames,
+                "lengths_sha": _sha(ids_lengths.reshape(-1).view(np.uint8)),
+                "actions_sha": h.hexdigest(),
+            }
+        return dict(self._fingerprint_cache)
+
+    def fingerprint(self) -> str:
+        """Hex digest over format, action key, episode ids + lengths and action bytes."""
+        return fingerprint_from_details(self.fingerprint_details())
+
+    def __repr__(self) -> str:
+        root = f" root={str(self.root)!r}" if self.root is not None else ""
+        return (
+            f"<{type(self).__name__} format={self.format!r}{root} action_key={self.action_key!r}>"
+        )

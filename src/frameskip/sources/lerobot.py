@@ -1,0 +1,677 @@
+"""LeRobot datasets (codebase v3.0 and v2.1/v2.0) read from a local root with pyarrow.
+
+Only parquet columns are read (actions, ``episode_index``, optional state columns);
+videos and images are never opened. The ``lerobot`` package is not needed.
+
+Layouts:
+
+* v3.0: ``meta/info.json``, ``meta/episodes/chunk-*/file-*.parquet`` (``episode_index``,
+  ``length``, ``dataset_from_index``, ``tasks``, ``data/chunk_index``,
+  ``data/file_index``) and ``data/chunk-XXX/file-XXX.parquet`` holding many episodes.
+* v2.1 / v2.0: ``meta/info.json``, ``meta/episodes.jsonl`` (``episode_index``,
+  ``tasks``, ``length``) and one ``data/chunk-XXX/episode_XXXXXX.parquet`` per episode;
+  ``global_from`` is the cumulative length in episode order, checked against the
+  ``index`` column when the data has one.
+
+Default gripper dims: action dims whose ``names`` entry in ``info.json`` contains
+"gripper" (case-insensitive); None when the names are missing or mention no gripper.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .base import (
+    ActionTable,
+    DatasetNotFoundError,
+    EpisodeInfo,
+    SourceError,
+    SourceKeyError,
+    Trajectory,
+    TrajectorySource,
+    gripper_dims_from_names,
+    normalize_gripper_dims,
+    select_episode_ids,
+)
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["LeRobotV21Source", "LeRobotV30Source", "open_lerobot", "read_info"]
+
+_CAMERA_DTYPES = ("video", "image")
+_V3_DATA_DEFAULT = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+_V2_DATA_DEFAULT = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
+
+
+def _pa():
+    try:
+        import pyarrow as pa
+        import pyarrow.compute as pc
+        import pyarrow.dataset as pads
+        import pyarrow.parquet as pq
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise ImportError(
+            "reading LeRobot datasets needs pyarrow: pip install 'frameskip[data]'"
+        ) from exc
+    return pa, pc, pads, pq
+
+
+# --------------------------------------------------------------------------- info.json
+
+
+def read_info(root: str | Path) -> dict:
+    """Parse ``<root>/meta/info.json``; clear errors for a missing root or file."""
+    root = Path(root)
+    if not root.exists():
+        raise DatasetNotFoundError(f"LeRobot dataset root {root} does not exist")
+    if not root.is_dir():
+        raise SourceError(f"LeRobot dataset root {root} is not a directory")
+    path = root / "meta" / "info.json"
+    if not path.is_file():
+        raise DatasetNotFoundError(
+            f"{root}: missing {path}; a LeRobot dataset root holds meta/info.json, "
+            "meta/episodes... and data/"
+        )
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SourceError(f"cannot parse {path}: {exc}") from exc
+    if not isinstance(info, dict) or not isinstance(info.get("features"), dict):
+        raise SourceError(f"{path}: expected a JSON object with a 'features' mapping")
+    return info
+
+
+def _flatten_names(names: Any) -> tuple[str, ...] | None:
+    """``names`` may be a list, or a dict such as ``{"motors": [...]}`` (values joined)."""
+    if names is None:
+        return None
+    if isinstance(names, dict):
+        flat: list[str] = []
+        for v in names.values():
+            if isinstance(v, (list, tuple)):
+                flat.extend(str(x) for x in v)
+            else:
+                flat.append(str(v))
+        return tuple(flat) or None
+    if isinstance(names, (list, tuple)):
+        if any(isinstance(x, (list, tuple, dict)) for x in names):
+            return None
+        return tuple(str(x) for x in names) or None
+    return None
+
+
+def _feature_width(feature: dict, key: str, where: str) -> int:
+    shape = feature.get("shape")
+    if shape is None:
+        raise SourceError(f"{where}: feature {key!r} declares no shape")
+    shape = tuple(int(s) for s in shape)
+    if len(shape) == 0:
+        return 1
+    if len(shape) != 1:
+        raise SourceError(
+            f"{where}: feature {key!r} has shape {list(shape)}; only 1-D (or scalar) "
+            "action/state features are supported"
+        )
+    return shape[0]
+
+
+# --------------------------------------------------------------------------- arrow helpers
+
+
+def _to_matrix(col, name: str, width: int | None, where: str) -> np.ndarray:
+    """Convert a (chunked) list / fixed-size-list / numeric column to ``(n, w)`` float64.
+
+    No Python loop over rows: each chunk's child values are viewed through numpy.
+    """
+    pa, pc, _, _ = _pa()
+    t = col.type
+    # list views exist from pyarrow 16 on; look the predicates up by name
+    is_list = any(
+        getattr(pa.types, f"is_{kind}", lambda _t: False)(t)
+        for kind in ("list", "large_list", "list_view", "large_list_view")
+    )
+    is_fixed = pa.types.is_fixed_size_list(t)
+    is_scalar = pa.types.is_integer(t) or pa.types.is_floating(t) or pa.types.is_boolean(t)
+    if not (is_list or is_fixed or is_scalar):
+        raise SourceError(f"{where}: column {name!r} has unsupported type {t}")
+    if col.null_count:
+        raise SourceError(f"{where}: column {name!r} has {col.null_count} null rows")
+    n = len(col)
+    out: np.ndarray | None = None
+    pos = 0
+    for chunk in col.chunks:
+        m = len(chunk)
+        if m == 0:
+            continue
+        if is_scalar:
+            vals = chunk.to_numpy(zero_copy_only=False).reshape(m, 1)
+        else:
+            if is_list:
+                lens = pc.list_value_length(chunk).to_numpy(zero_copy_only=False)
+                bad = np.flatnonzero(lens != lens[0])
+                if bad.size:
+                    raise SourceError(
+                        f"{where}: column {name!r} is ragged: row {pos + int(bad[0])} has "
+                        f"{int(lens[bad[0]])} values, row {pos} has {int(lens[0])}"
+                    )
+            child = chunk.flatten()
+            if not (
+                pa.types.is_integer(child.type)
+                or pa.types.is_floating(child.type)
+                or pa.types.is_boolean(child.type)
+            ):
+                raise SourceError(
+                    f"{where}: column {name!r} has unsupported element type {child.type}"
+                )
+            vals = child.to_numpy(zero_copy_only=False).reshape(m, -1)
+        if out is None:
+            out = np.empty((n, vals.shape[1]), dtype=np.float64)
+        elif vals.shape[1] != out.shape[1]:
+            raise SourceError(
+                f"{where}: column {name!r} changes width from {out.shape[1]} to {vals.shape[1]}"
+            )
+        out[pos : pos + m] = vals
+        pos += m
+    if out is None:
+        out = np.empty((0, width or 0), dtype=np.float64)
+    if width is not None and n and out.shape[1] != width:
+        raise SourceError(
+            f"{where}: column {name!r} has {out.shape[1]} values per row but meta/info.json "
+            f"declares shape [{width}]"
+        )
+    return out
+
+
+def _to_int(col, name: str, where: str) -> np.ndarray:
+    pa, _, _, _ = _pa()
+    if not pa.types.is_integer(col.type):
+        raise SourceError(f"{where}: column {name!r} should be integer, got {col.type}")
+    if col.null_count:
+        raise SourceError(f"{where}: column {name!r} has {col.null_count} null rows")
+    return np.asarray(col.to_numpy(), dtype=np.int64)
+
+
+def _diagnose_corrupt(files: Sequence[Path], columns: Sequence[str], exc: Exception) -> SourceError:
+    """Find which parquet file fails to read and build an error naming it."""
+    _, _, _, pq = _pa()
+    for f in files:
+        try:
+            pq.ParquetFile(f).read(columns=list(columns))
+        except Exception as inner:  # noqa: BLE001 - any failure identifies the culprit
+            return SourceError(f"cannot read parquet file {f}: {inner}")
+    return SourceError(f"cannot read {len(files)} parquet file(s) starting with {files[0]}: {exc}")
+
+
+def _read_parquet(files: Sequence[Path], columns: Sequence[str], dataset: str):
+    """Read ``columns`` from all ``files`` at once (multi-threaded) as one arrow Table."""
+    pa, _, pads, _ = _pa()
+    for f in files:
+        if not f.is_file():
+            raise DatasetNotFoundError(
+                f"{dataset}: data file {f} is missing (referenced by the episode metadata)"
+            )
+    try:
+        dset = pads.dataset([str(f) for f in files], format="parquet")
+    except (pa.ArrowException, OSError) as exc:
+        raise _diagnose_corrupt(files, [], exc) from exc
+    names = dset.schema.names
+    absent = [c for c in columns if c not in names]
+    if absent:
+        raise SourceKeyError(
+            f"{dataset}: column {absent[0]!r} not found in {files[0]}; available columns: "
+            f"{', '.join(names)}"
+        )
+    try:
+        return dset.to_table(columns=list(columns), use_threads=True)
+    except (pa.ArrowException, OSError) as exc:
+        raise _diagnose_corrupt(files, columns, exc) from exc
+
+
+def _parquet_schema_names(path: Path) -> list[str]:
+    _, _, _, pq = _pa()
+    try:
+        return pq.read_schema(path).names
+    except Exception as exc:  # noqa: BLE001
+        raise SourceError(f"cannot read parquet file {path}: {exc}") from exc
+
+
+# --------------------------------------------------------------------------- sources
+
+
+class _LeRobotSource(TrajectorySource):
+    """Shared logic of the v3.0 and v2.1 readers."""
+
+    format = "lerobot"
+    _versions: tuple[str, ...] = ()
+
+    def __init__(
+        self,
+        root: str | Path,
+        *,
+        action_key: str = "action",
+        gripper_dims: int | Sequence[int] | None = None,
+        state_keys: Sequence[str] = (),
+    ) -> None:
+        self.root = Path(root)
+        self.info = read_info(self.root)
+        self.codebase_version = str(self.info.get("codebase_version", ""))
+        if self._versions and self.codebase_version not in self._versions:
+            raise SourceError(
+                f"{self.root}: meta/info.json has codebase_version "
+                f"{self.codebase_version!r}; {type(self).__name__} reads "
+                f"{' / '.join(self._versions)}"
+            )
+        features: dict = self.info["features"]
+        self.features = features
+        self.action_key = action_key
+        if action_key not in features:
+            raise SourceKeyError(
+                f"{self.root}: action key {action_key!r} is not a feature in meta/info.json; "
+                f"available features: {', '.join(features)}"
+            )
+        if features[action_key].get("dtype") in (*_CAMERA_DTYPES, "string"):
+            raise SourceError(
+                f"{self.root}: feature {action_key!r} has dtype "
+                f"{features[action_key].get('dtype')!r}; actions must be numeric"
+            )
+        self.action_dim = _feature_width(features[action_key], action_key, str(self.root))
+        self.state_keys = tuple(state_keys)
+        self._check_state_keys(self.state_keys)
+        fps = self.info.get("fps")
+        self.fps = float(fps) if fps is not None else None
+        self.camera_keys = tuple(
+            k for k, ft in features.items() if ft.get("dtype") in _CAMERA_DTYPES
+        )
+        names = _flatten_names(features[action_key].get("names"))
+        if names is not None and len(names) != self.action_dim:
+            logger.warning(
+                "%s: %d action names for action dimension %d; ignoring the names",
+                self.root,
+                len(names),
+                self.action_dim,
+            )
+            names = None
+        self.action_names = names
+        if gripper_dims is None:
+            self.gripper_dims = gripper_dims_from_names(names)
+        else:
+            self.gripper_dims = normalize_gripper_dims(
+                gripper_dims, self.action_dim, str(self.root)
+            )
+
+        self._load_episode_meta()
+        if self._ids.size == 0:
+            raise SourceError(f"{self.root}: the dataset has zero episodes")
+        if np.any(self._ids[1:] == self._ids[:-1]):
+            dup = int(self._ids[1:][self._ids[1:] == self._ids[:-1]][0])
+            raise SourceError(f"{self.root}: episode {dup} appears twice in the episode metadata")
+        self._pos = {int(e): i for i, e in enumerate(self._ids)}
+        self._infos = [
+            EpisodeInfo(int(e), int(n), int(g), t)
+            for e, n, g, t in zip(self._ids, self._lengths, self._from, self._tasks, strict=True)
+        ]
+        logger.debug(
+            "%s: %s, %d episodes, %d frames, action %r D=%d",
+            self.root,
+            self.format,
+            len(self._infos),
+            int(self._lengths.sum()),
+            action_key,
+            self.action_dim,
+        )
+
+    # ---- hooks for subclasses
+
+    def _load_episode_meta(self) -> None:
+        """Set ``_ids``, ``_lengths``, ``_from`` (sorted int64 arrays) and ``_tasks``."""
+        raise NotImplementedError
+
+    def _file_groups(self, sel: np.ndarray) -> list[tuple[list[Path], np.ndarray, bool]]:
+        """Split ``sel`` into ``(files, episode ids, files_hold_other_episodes)`` groups."""
+        raise NotImplementedError
+
+    def _episode_file(self, ep: int) -> Path | None:
+        raise NotImplementedError
+
+    _check_index_column = False
+
+    # ---- shared
+
+    def _check_state_keys(self, keys: Sequence[str]) -> None:
+        for k in keys:
+            if k not in self.features:
+                raise SourceKeyError(
+                    f"{self.root}: state key {k!r} is not a feature in meta/info.json; "
+                    f"available features: {', '.join(self.features)}"
+                )
+            if self.features[k].get("dtype") in (*_CAMERA_DTYPES, "string"):
+                raise SourceError(f"{self.root}: state key {k!r} is not a numeric feature")
+
+    def episodes(self) -> list[EpisodeInfo]:
+        return list(self._infos)
+
+    def _where(self, files: Sequence[Path]) -> str:
+        if len(files) == 1:
+            return str(files[0])
+        return f"{self.root}/data ({len(files)} files)"
+
+    def _read_group(
+        self,
+        files: list[Path],
+        sel: np.ndarray,
+        needs_filter: bool,
+        keys: Sequence[str],
+    ) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """Read ``keys`` for episodes ``sel`` from ``files``; rows sorted by episode.
+
+        Returns the column matrices and ``(E + 1,)`` row offsets, after checking that
+        every episode's row count matches its metadata length.
+        """
+        pa, pc, _, _ = _pa()
+        where = self._where(files)
+        columns = ["episode_index", *keys]
+        if self._check_index_column and "index" in _parquet_schema_names(files[0]):
+            columns.append("index")
+        table = _read_parquet(files, list(dict.fromkeys(columns)), str(self.root))
+        if needs_filter:
+            table = table.filter(pc.is_in(table["episode_index"], value_set=pa.array(sel)))
+        ep = _to_int(table["episode_index"], "episode_index", where)
+        cols: dict[str, np.ndarray] = {}
+        for k in keys:
+            width = _feature_width(self.features[k], k, str(self.root))
+            cols[k] = _to_matrix(table[k], k, width, where)
+        index = _to_int(table["index"], "index", where) if "index" in table.column_names else None
+        if ep.size > 1 and np.any(ep[1:] < ep[:-1]):
+            order = np.argsort(ep, kind="stable")
+            ep = ep[order]
+            cols = {k: v[order] for k, v in cols.items()}
+            if index is not None:
+                index = index[order]
+        offsets = self._check_lengths(ep, sel, where)
+        if index is not None:
+            self._check_global_from(index, offsets, sel)
+        return cols, offsets
+
+    def _check_lengths(self, ep: np.ndarray, sel: np.ndarray, where: str) -> np.ndarray:
+        """Row offsets per selected episode from a sorted ``ep`` column, checked."""
+        if ep.size:
+            starts = np.concatenate([[0], np.flatnonzero(ep[1:] != ep[:-1]) + 1])
+            found = ep[starts]
+            found_counts = np.diff(np.concatenate([starts, [ep.size]]))
+        else:
+            found = np.empty(0, dtype=np.int64)
+            found_counts = np.empty(0, dtype=np.int64)
+        extra = found[~np.isin(found, sel)]
+        if extra.size:
+            raise SourceError(
+                f"{where}: data rows for episode {int(extra[0])} which the episode "
+                "metadata does not list"
+            )
+        counts = np.zeros(sel.size, dtype=np.int64)
+        counts[np.searchsorted(sel, found)] = found_counts
+        expected = self._lengths[[self._pos[int(e)] for e in sel]]
+        bad = np.flatnonzero(counts != expected)
+        if bad.size:
+            e = int(sel[bad[0]])
+            raise SourceError(
+                f"episode {e}: metadata length {int(expected[bad[0]])} disagrees with "
+                f"{int(counts[bad[0]])} data rows in {self._episode_file(e) or where}"
+            )
+        offsets = np.zeros(sel.size + 1, dtype=np.int64)
+        np.cumsum(counts, out=offsets[1:])
+        return offsets
+
+    def _check_global_from(self, index: np.ndarray, offsets: np.ndarray, sel: np.ndarray) -> None:
+        nonempty = np.flatnonzero(np.diff(offsets) > 0)
+        if nonempty.size == 0:
+            return
+        first = index[offsets[nonempty]]
+        expected = self._from[[self._pos[int(sel[k])] for k in nonempty]]
+        bad = np.flatnonzero(first != expected)
+        if bad.size:
+            e = int(sel[nonempty[bad[0]]])
+            raise SourceError(
+                f"episode {e}: the episode metadata implies global index "
+                f"{int(expected[bad[0]])} for frame 0 but {self._episode_file(e)} starts at "
+                f"index {int(first[bad[0]])}"
+            )
+
+    def read_actions(self, episodes: Sequence[int] | None = None) -> ActionTable:
+        t0 = time.perf_counter()
+        sel = select_episode_ids(self._ids, episodes, str(self.root))
+        groups = self._file_groups(sel)
+        files = [f for g in groups for f in g[0]]
+        needs_filter = any(g[2] for g in groups)
+        cols, offsets = self._read_group(files, sel, needs_filter, [self.action_key])
+        pos = np.asarray([self._pos[int(e)] for e in sel], dtype=np.int64)
+        table = ActionTable(
+            actions=cols[self.action_key],
+            lengths=np.diff(offsets),
+            episode_indices=sel.copy(),
+            global_from=self._from[pos].copy(),
+        )
+        logger.debug(
+            "%s: read %d actions of %d episodes from %d files in %.3fs",
+            self.root,
+            table.num_frames,
+            table.num_episodes,
+            len(files),
+            time.perf_counter() - t0,
+        )
+        return table
+
+    def iter_trajectories(
+        self, episodes: Sequence[int] | None = None, state_keys: Sequence[str] = ()
+    ) -> Iterator[Trajectory]:
+        keys = tuple(state_keys) or self.state_keys
+        self._check_state_keys(keys)
+        sel = select_episode_ids(self._ids, episodes, str(self.root))
+        groups = self._file_groups(sel)
+        # Episodes are yielded in ascending id order; read everything at once in the
+        # (unusual) case where file groups interleave episode ids.
+        if any(a[1][-1] > b[1][0] for a, b in zip(groups, groups[1:], strict=False)):
+            files = list(dict.fromkeys(f for g in groups for f in g[0]))
+            groups = [(files, sel, any(g[2] for g in groups))]
+        read_keys = list(dict.fromkeys([self.action_key, *keys]))
+        for files, ids, needs_filter in groups:
+            cols, offsets = self._read_group(files, ids, needs_filter, read_keys)
+            for k, e in enumerate(ids):
+                a, b = int(offsets[k]), int(offsets[k + 1])
+                yield Trajectory(
+                    info=self._infos[self._pos[int(e)]],
+                    actions=cols[self.action_key][a:b],
+                    states={s: cols[s][a:b] for s in keys},
+                )
+
+
+class LeRobotV30Source(_LeRobotSource):
+    """LeRobot codebase v3.0: episodes concatenated in ``data/chunk-*/file-*.parquet``."""
+
+    format = "lerobot-v3.0"
+    _versions = ("v3.0",)
+
+    def _load_episode_meta(self) -> None:
+        pa, _, _, pq = _pa()
+        meta_dir = self.root / "meta" / "episodes"
+        pattern = re.compile(r"chunk-(\d+)/file-(\d+)\.parquet$")
+        found = []
+        for p in meta_dir.glob("chunk-*/file-*.parquet"):
+            m = pattern.search(p.as_posix())
+            if m:
+                found.append((int(m.group(1)), int(m.group(2)), p))
+        if not found:
+            if int(self.info.get("total_episodes", 0) or 0) == 0:
+                raise SourceError(f"{self.root}: the dataset has zero episodes")
+            raise DatasetNotFoundError(
+                f"{self.root}: no episode metadata under {meta_dir} "
+                "(expected meta/episodes/chunk-XXX/file-XXX.parquet)"
+            )
+        wanted = [
+            "episode_index",
+            "length",
+            "dataset_from_index",
+            "dataset_to_index",
+            "tasks",
+            "data/chunk_index",
+            "data/file_index",
+        ]
+        tables = []
+        for _, _, p in sorted(found):
+            names = _parquet_schema_names(p)
+            for req in ("episode_index", "length"):
+                if req not in names:
+                    raise SourceError(
+                        f"{p}: episode metadata lacks column {req!r}; columns: {', '.join(names)}"
+                    )
+            try:
+                tables.append(pq.read_table(p, columns=[c for c in wanted if c in names]))
+            except Exception as exc:  # noqa: BLE001
+                raise SourceError(f"cannot read parquet file {p}: {exc}") from exc
+        meta = pa.concat_tables(tables, promote_options="default")
+        where = str(meta_dir)
+        ids = _to_int(meta["episode_index"], "episode_index", where)
+        lengths = _to_int(meta["length"], "length", where)
+        order = np.argsort(ids, kind="stable")
+        ids, lengths = ids[order], lengths[order]
+        if np.any(lengths < 0):
+            e = int(ids[np.flatnonzero(lengths < 0)[0]])
+            raise SourceError(f"episode {e}: negative length in {where}")
+        if "dataset_from_index" in meta.column_names:
+            gfrom = _to_int(meta["dataset_from_index"], "dataset_from_index", where)[order]
+            if "dataset_to_index" in meta.column_names:
+                gto = _to_int(meta["dataset_to_index"], "dataset_to_index", where)[order]
+                bad = np.flatnonzero(gto - gfrom != lengths)
+                if bad.size:
+                    e = int(ids[bad[0]])
+                    raise SourceError(
+                        f"episode {e}: length {int(lengths[bad[0]])} disagrees with "
+                        "dataset_to_index - dataset_from_index = "
+                        f"{int(gto[bad[0]] - gfrom[bad[0]])} in {where}"
+                    )
+        else:
+            gfrom = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        tasks: list[str | None] = [None] * ids.size
+        if "tasks" in meta.column_names:
+            raw = meta["tasks"].to_pylist()
+            tasks = [_first_task(raw[i]) for i in order]
+        if "data/chunk_index" in meta.column_names and "data/file_index" in meta.column_names:
+            chunk = _to_int(meta["data/chunk_index"], "data/chunk_index", where)[order]
+            fidx = _to_int(meta["data/file_index"], "data/file_index", where)[order]
+            self._file_key = np.stack([chunk, fidx], axis=1)
+        else:
+            self._file_key = None
+        self._ids, self._lengths, self._from, self._tasks = ids, lengths, gfrom, tasks
+
+    def _data_path(self, chunk: int, file: int) -> Path:
+        template = self.info.get("data_path") or _V3_DATA_DEFAULT
+        return self.root / template.format(chunk_index=chunk, file_index=file)
+
+    def _all_data_files(self) -> list[Path]:
+        files = sorted((self.root / "data").glob("**/*.parquet"))
+        if not files:
+            raise DatasetNotFoundError(f"{self.root}: no parquet files under {self.root / 'data'}")
+        return files
+
+    def _file_groups(self, sel: np.ndarray) -> list[tuple[list[Path], np.ndarray, bool]]:
+        if self._file_key is None:
+            return [(self._all_data_files(), sel, sel.size != self._ids.size)]
+        pos = np.asarray([self._pos[int(e)] for e in sel], dtype=np.int64)
+        keys = self._file_key[pos]
+        uniq, inverse = np.unique(keys, axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        groups = []
+        for g, (c, f) in enumerate(uniq):
+            ids = sel[inverse == g]
+            n_in_file = int(np.all(self._file_key == (c, f), axis=1).sum())
+            groups.append(([self._data_path(int(c), int(f))], ids, n_in_file != ids.size))
+        groups.sort(key=lambda g: int(g[1][0]))
+        return groups
+
+    def _episode_file(self, ep: int) -> Path | None:
+        if self._file_key is None:
+            return None
+        c, f = self._file_key[self._pos[ep]]
+        return self._data_path(int(c), int(f))
+
+
+class LeRobotV21Source(_LeRobotSource):
+    """LeRobot codebase v2.1 (and v2.0): one parquet file per episode."""
+
+    format = "lerobot-v2.1"
+    _versions = ("v2.1", "v2.0")
+    _check_index_column = True
+
+    def _load_episode_meta(self) -> None:
+        path = self.root / "meta" / "episodes.jsonl"
+        if not path.is_file():
+            raise DatasetNotFoundError(f"{self.root}: missing episode metadata {path}")
+        rows = []
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise SourceError(f"cannot read {path}: {exc}") from exc
+        for lineno, line in enumerate(text.splitlines(), start=1):
+            if not line.strip():
+                continue
+            try:
+                row = json.loads(line)
+                rows.append(
+                    (int(row["episode_index"]), int(row["length"]), _first_task(row.get("tasks")))
+                )
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+                raise SourceError(
+                    f"{path}, line {lineno}: expected a JSON object with integer "
+                    f"'episode_index' and 'length' ({exc})"
+                ) from exc
+        rows.sort(key=lambda r: r[0])
+        ids = np.asarray([r[0] for r in rows], dtype=np.int64)
+        lengths = np.asarray([r[1] for r in rows], dtype=np.int64)
+        if np.any(lengths < 0):
+            e = int(ids[np.flatnonzero(lengths < 0)[0]])
+            raise SourceError(f"episode {e}: negative length in {path}")
+        gfrom = np.zeros(ids.size, dtype=np.int64)
+        if ids.size:
+            np.cumsum(lengths[:-1], out=gfrom[1:])
+        self._ids, self._lengths, self._from = ids, lengths, gfrom
+        self._tasks = [r[2] for r in rows]
+        self._chunks_size = int(self.info.get("chunks_size") or 1000)
+
+    def _episode_file(self, ep: int) -> Path:
+        template = self.info.get("data_path") or _V2_DATA_DEFAULT
+        return self.root / template.format(episode_chunk=ep // self._chunks_size, episode_index=ep)
+
+    def _file_groups(self, sel: np.ndarray) -> list[tuple[list[Path], np.ndarray, bool]]:
+        return [([self._episode_file(int(e))], sel[i : i + 1], False) for i, e in enumerate(sel)]
+
+
+def _first_task(tasks: Any) -> str | None:
+    """The episode's task string: the first of its ``tasks`` list (or the string itself)."""
+    if tasks is None:
+        return None
+    if isinstance(tasks, str):
+        return tasks
+    if isinstance(tasks, (list, tuple)) and tasks:
+        return None if tasks[0] is None else str(tasks[0])
+    return None
+
+
+def open_lerobot(root: str | Path, **kwargs: Any) -> LeRobotV30Source | LeRobotV21Source:
+    """Open a LeRobot root, choosing the reader by ``codebase_version`` in meta/info.json."""
+    info = read_info(root)
+    version = str(info.get("codebase_version", ""))
+    if version == "v3.0":
+        return LeRobotV30Source(root, **kwargs)
+    if version in ("v2.1", "v2.0"):
+        return LeRobotV21Source(root, **kwargs)
+    raise SourceError(
+        f"{root}: unsupported LeRobot codebase_version {version!r} in meta/info.json "
+        "(supported: v3.0, v2.1, v2.0)"
+    )

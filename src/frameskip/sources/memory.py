@@ -1,0 +1,150 @@
+"""An in-memory source built from a list of per-episode action arrays."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from .base import (
+    ActionTable,
+    EpisodeInfo,
+    SourceKeyError,
+    Trajectory,
+    TrajectorySource,
+    as_float_matrix,
+    gripper_dims_from_names,
+    normalize_gripper_dims,
+    select_episode_ids,
+)
+
+__all__ = ["MemorySource"]
+
+
+class MemorySource(TrajectorySource):
+    """Episodes held in memory.
+
+    ``actions``: one ``(T_k, D)`` array per episode (1-D becomes ``(T_k, 1)``); every
+    episode needs ``T_k >= 1`` and the same D. ``tasks``: one string (or None) per
+    episode. ``states``: one mapping ``{key: (T_k, d) array}`` per episode.
+    ``episode_indices`` default to ``0..E-1`` and must be unique; episodes are kept in
+    ascending id order and ``global_from`` is the cumulative length in that order.
+    Arrays are copied to float64.
+    """
+
+    format = "memory"
+
+    def __init__(
+        self,
+        actions: Sequence[Any],
+        *,
+        tasks: Sequence[str | None] | None = None,
+        states: Sequence[Mapping[str, Any]] | None = None,
+        episode_indices: Sequence[int] | None = None,
+        fps: float | None = None,
+        gripper_dims: int | Sequence[int] | None = None,
+        action_names: Sequence[str] | None = None,
+        camera_keys: Sequence[str] = (),
+        action_key: str = "action",
+        state_keys: Sequence[str] = (),
+    ) -> None:
+        if isinstance(actions, np.ndarray) and actions.ndim == 2:
+            raise ValueError(
+                "MemorySource: pass a list of per-episode (T, D) arrays, not one 2-D array"
+            )
+        arrays = [as_float_matrix(a, f"MemorySource episode {i}") for i, a in enumerate(actions)]
+        if not arrays:
+            raise ValueError("MemorySource: the dataset has zero episodes")
+        dim = arrays[0].shape[1]
+        for i, a in enumerate(arrays):
+            if a.shape[0] == 0:
+                raise ValueError(f"MemorySource episode {i}: zero frames")
+            if a.shape[1] != dim:
+                raise ValueError(f"MemorySource episode {i}: D={a.shape[1]}, episode 0 has D={dim}")
+        n = len(arrays)
+        ids = (
+            np.arange(n, dtype=np.int64)
+            if episode_indices is None
+            else np.asarray(list(episode_indices), dtype=np.int64)
+        )
+        if ids.shape != (n,):
+            raise ValueError(f"MemorySource: {ids.size} episode_indices for {n} episodes")
+        if np.unique(ids).size != n:
+            raise ValueError("MemorySource: episode_indices must be unique")
+        if tasks is not None and len(tasks) != n:
+            raise ValueError(f"MemorySource: {len(tasks)} tasks for {n} episodes")
+        if states is not None and len(states) != n:
+            raise ValueError(f"MemorySource: {len(states)} state mappings for {n} episodes")
+        state_dicts: list[dict[str, np.ndarray]] = []
+        for i in range(n):
+            d = {}
+            for k, v in (states[i] if states is not None else {}).items():
+                m = as_float_matrix(v, f"MemorySource episode {i} state {k!r}")
+                if m.shape[0] != arrays[i].shape[0]:
+                    raise ValueError(
+                        f"MemorySource episode {i}: state {k!r} has {m.shape[0]} rows, "
+                        f"actions have {arrays[i].shape[0]}"
+                    )
+                d[k] = m
+            state_dicts.append(d)
+
+        order = np.argsort(ids, kind="stable")
+        self._ids = ids[order]
+        self._actions = [arrays[i] for i in order]
+        self._states = [state_dicts[i] for i in order]
+        task_list = [None] * n if tasks is None else [tasks[i] for i in order]
+        self._lengths = np.asarray([a.shape[0] for a in self._actions], dtype=np.int64)
+        self._from = np.zeros(n, dtype=np.int64)
+        np.cumsum(self._lengths[:-1], out=self._from[1:])
+        self._pos = {int(e): i for i, e in enumerate(self._ids)}
+        self._infos = [
+            EpisodeInfo(int(e), int(t), int(g), None if task is None else str(task))
+            for e, t, g, task in zip(self._ids, self._lengths, self._from, task_list, strict=True)
+        ]
+
+        self.root = None
+        self.action_key = action_key
+        self.action_dim = int(dim)
+        self.fps = None if fps is None else float(fps)
+        self.camera_keys = tuple(camera_keys)
+        if action_names is not None:
+            action_names = tuple(str(x) for x in action_names)
+            if len(action_names) != dim:
+                raise ValueError(f"MemorySource: {len(action_names)} action_names for D={dim}")
+        self.action_names = action_names
+        if gripper_dims is None:
+            self.gripper_dims = gripper_dims_from_names(action_names)
+        else:
+            self.gripper_dims = normalize_gripper_dims(gripper_dims, dim, "MemorySource")
+        self.state_keys = tuple(state_keys)
+
+    def episodes(self) -> list[EpisodeInfo]:
+        return list(self._infos)
+
+    def read_actions(self, episodes: Sequence[int] | None = None) -> ActionTable:
+        sel = select_episode_ids(self._ids, episodes, self.name)
+        pos = [self._pos[int(e)] for e in sel]
+        return ActionTable(
+            actions=np.concatenate([self._actions[p] for p in pos], axis=0),
+            lengths=self._lengths[pos].copy(),
+            episode_indices=sel.copy(),
+            global_from=self._from[pos].copy(),
+        )
+
+    def iter_trajectories(
+        self, episodes: Sequence[int] | None = None, state_keys: Sequence[str] = ()
+    ) -> Iterator[Trajectory]:
+        keys = tuple(state_keys) or self.state_keys
+        sel = select_episode_ids(self._ids, episodes, self.name)
+        for e in sel:
+            p = self._pos[int(e)]
+            states = {}
+            for k in keys:
+                if k not in self._states[p]:
+                    raise SourceKeyError(
+                        f"MemorySource episode {int(e)}: no state {k!r}; available: "
+                        f"{', '.join(self._states[p]) or '(none)'}"
+                    )
+                states[k] = self._states[p][k].copy()
+            yield Trajectory(info=self._infos[p], actions=self._actions[p].copy(), states=states)
