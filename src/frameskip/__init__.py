@@ -17,7 +17,26 @@ from frameskip.cues.tpi import GaussianPrior, GMMPrior, fit_gmm_prior
 from frameskip.prune import RetainedView, remap
 from frameskip.scoring import FrameScores, score_trajectory, vac_for_trajectory
 
+_TRAINING = (
+    "EpisodeLayout",
+    "FrameSkipBatchSampler",
+    "FrameSkipConcatDataset",
+    "FrameSkipDataset",
+    "RatioSchedule",
+)
+
+
+def __getattr__(name: str):
+    # The training integration needs torch; import it only when asked for.
+    if name in _TRAINING:
+        from frameskip import training
+
+        return getattr(training, name)
+    raise AttributeError(f"module 'frameskip' has no attribute {name!r}")
+
+
 __all__ = [
+    *_TRAINING,
     "PRESETS",
     "BatchResult",
     "Cache",

@@ -136,6 +136,17 @@ class Cache:
         self._offsets = np.zeros(self.lengths.size + 1, dtype=np.int64)
         np.cumsum(self.lengths, out=self._offsets[1:])
 
+    def __getstate__(self) -> dict:
+        # Pickle by path: a spawned DataLoader worker maps the files again instead of
+        # receiving copies of every array.
+        return {"path": str(self.path), "manifest": self.manifest}
+
+    def __setstate__(self, state: dict) -> None:
+        loaded = Cache.load(state["path"])
+        if loaded.manifest.get("build_id") != state["manifest"].get("build_id"):
+            raise CacheError(f"cache {state['path']} was rebuilt since this object was pickled")
+        self.__dict__.update(loaded.__dict__)
+
     # -- facts --------------------------------------------------------------------------------
     @property
     def ratios(self) -> list[float]:
