@@ -85,14 +85,18 @@ def default_cache_dir() -> Path:
     return (Path(xdg) if xdg else Path.home() / ".cache") / "frameskip"
 
 
-def default_cache_path(source, config: FrameSkipConfig) -> Path:
-    """``<cache dir>/<dataset name>-<hash of its absolute path>/<config hash>``."""
+def default_cache_path(source, config: FrameSkipConfig, vac=None) -> Path:
+    """``<cache dir>/<dataset name>-<hash of its absolute path>/<config hash>[-vac-<hash>]``."""
     if source.root is not None:
         root = Path(source.root).resolve()
         label = f"{root.name}-{hashlib.sha256(str(root).encode()).hexdigest()[:8]}"
     else:
         label = f"{source.format}-{source.fingerprint()[:8]}"
-    return default_cache_dir() / label / config.hash()
+    name = config.hash()
+    key = vac_key(vac_settings(vac))
+    if key["encoder"] != "off":
+        name += "-vac-" + hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:8]
+    return default_cache_dir() / label / name
 
 
 @dataclass
@@ -350,8 +354,10 @@ class Cache:
         gripper_dims: Sequence[int] | None = None,
         threads: int | None = None,
         progress: Callable[[str, int, int], None] | None = None,
+        vac=None,
         table=None,
         scores: FrameScores | None = None,
+        vac_result=None,
     ) -> Cache:
         """Score ``source`` and write the cache (or load it if an up-to-date one exists).
 
@@ -362,9 +368,14 @@ class Cache:
             force: rebuild even if a matching cache exists.
             annotations: stage annotations; required when ``tpi_prior`` is ``gmm``.
             gripper_dims: override the source's gripper dimensions.
-            progress: ``progress(stage, done, total)`` callback (frames, while scoring).
-            table, scores: the source's action table and its scores when already computed
-                (the distributed build passes the merged shards).
+            progress: ``progress(stage, done, total)`` callback (frames; stages ``vac``,
+                ``score``).
+            vac: VAC from the dataset's frames: an encoder name (``"dinov2"``, ``"pixels"``,
+                ``"column:NAME"``) or a :class:`frameskip.visual.pipeline.VACSettings`;
+                None leaves VAC uniform. Frames that cannot be decoded are recorded as
+                failures (their episode's VAC is constant) unless the settings are strict.
+            table, scores, vac_result: the source's action table, its scores and the VAC
+                outcome when already computed (the distributed build passes merged shards).
         A matching cache that lacks some of ``ratios`` gets them from its stored scores.
         """
         from frameskip.sources import open_source
@@ -372,7 +383,8 @@ class Cache:
         cfg = resolve_config(config)
         source = open_source(source)
         ratios = sorted({check_ratio(r) for r in ratios} | {1.0})
-        path = Path(out) if out is not None else default_cache_path(source, cfg)
+        vac = vac_settings(vac)
+        path = Path(out) if out is not None else default_cache_path(source, cfg, vac)
         timings = BuildTimings()
 
         start = time.perf_counter()
@@ -383,7 +395,7 @@ class Cache:
 
         with _locked(path):
             if not force:
-                existing = find_matching(path, cfg, details, ratios)
+                existing = find_matching(path, cfg, details, ratios, vac_key(vac))
                 if existing is not None:
                     return existing
             _remove_stale_temporaries(path)
@@ -392,6 +404,17 @@ class Cache:
             timings.extra["prepare"] = time.perf_counter() - start
 
             start = time.perf_counter()
+            if scores is None and vac is not None and vac_result is None:
+                from frameskip.visual.pipeline import compute_vac
+
+                report = None
+                if progress:
+                    report = lambda done: progress("vac", done, table.num_frames)  # noqa: E731
+                vac_result = compute_vac(
+                    source, table, vac, cfg, action_scale=inputs.action_scale, progress=report
+                )
+                timings.extra["vac"] = time.perf_counter() - start
+                start = time.perf_counter()
             if scores is None:
                 report = None
                 if progress:
@@ -401,6 +424,7 @@ class Cache:
                     table.lengths,
                     ratios,
                     **inputs.kwargs(table),
+                    vac=None if vac_result is None else vac_result.vac,
                     threads=threads,
                     progress=report,
                 )
@@ -421,6 +445,8 @@ class Cache:
 
             start = time.perf_counter()
             manifest = _manifest(source, cfg, details, table, ratios, result, inputs)
+            manifest["vac"] = vac_manifest(vac, vac_result)
+            manifest["failures"] = [] if vac_result is None else list(vac_result.failures)
             _write_cache(path, table, result, manifest, timings)
             timings.write = time.perf_counter() - start
         start = time.perf_counter()
@@ -462,14 +488,16 @@ class ScoringInputs:
         )
 
 
-def find_matching(path: Path, cfg: FrameSkipConfig, details: dict, ratios) -> Cache | None:
+def find_matching(
+    path: Path, cfg: FrameSkipConfig, details: dict, ratios, vac: dict | None = None
+) -> Cache | None:
     """The valid cache at ``path`` for this dataset and config, with ``ratios`` added from
     its stored scores if missing; None if there is none (or it is unreadable). Raises
     CacheMismatchError if a valid cache there was built for something else. Call under
     the cache lock."""
     if not (path / "manifest.json").exists():
         return None
-    existing = _try_load_matching(path, cfg, details)
+    existing = _try_load_matching(path, cfg, details, vac or vac_key(None))
     if existing is None:
         return None
     missing = sorted(set(ratios) - set(existing.ratios))
@@ -481,6 +509,43 @@ def find_matching(path: Path, cfg: FrameSkipConfig, details: dict, ratios) -> Ca
 
 
 # -- building blocks ------------------------------------------------------------------------------
+
+
+def vac_settings(vac):
+    """None, an encoder name or VACSettings -> VACSettings or None (VAC off)."""
+    if vac is None or vac in ("off", "none", ""):
+        return None
+    from frameskip.visual.pipeline import VACSettings
+
+    if isinstance(vac, VACSettings):
+        return vac
+    if isinstance(vac, str):
+        settings = VACSettings(spec=vac)
+        settings.key()  # validates the name
+        return settings
+    raise TypeError(f"vac must be an encoder name or VACSettings, got {type(vac).__name__}")
+
+
+def vac_key(settings) -> dict:
+    """The result-affecting VAC fields; compared when a cache is reused."""
+    if settings is None:
+        return {"encoder": "off", "column": None, "model": None, "cameras": []}
+    return settings.key()
+
+
+def vac_manifest(settings, result) -> dict:
+    if settings is None:
+        return {"key": vac_key(None), "encoder": None, "label": "off: VAC is uniform"}
+    info = dict(result.encoder) if result is not None else {}
+    return {
+        "key": vac_key(settings),
+        "encoder": info.get("encoder", settings.key()["encoder"]),
+        "label": info.get("label"),
+        "details": info,
+        "failed_episodes": 0 if result is None else len(result.failures),
+        "frames_encoded": 0 if result is None else result.frames_encoded,
+        "seconds": {} if result is None else result.seconds,
+    }
 
 
 def _check_global_layout(table, name: str) -> None:
@@ -552,10 +617,8 @@ def _manifest(source, cfg, details, table, ratios, result, inputs: ScoringInputs
         "gripper_dims": None if dims is None else [int(d) for d in dims],
         "action_scale": None if scale is None else [float(x) for x in scale],
         "tpi_prior": prior.to_dict(),
-        "vac": {"encoder": None, "note": "no visual features: VAC is uniform"},
         "ratios": ratios,
         "achieved": summary,
-        "failures": [],
     }
 
 
@@ -697,7 +760,7 @@ def _read_manifest(path: Path) -> dict:
     return manifest
 
 
-def _try_load_matching(path: Path, cfg: FrameSkipConfig, details: dict) -> Cache | None:
+def _try_load_matching(path: Path, cfg: FrameSkipConfig, details: dict, vac: dict) -> Cache | None:
     """Load the cache at ``path`` if it is valid and matches; raise if it is valid but for
     another dataset or config; None if it is unreadable (it will be rebuilt)."""
     try:
@@ -706,6 +769,9 @@ def _try_load_matching(path: Path, cfg: FrameSkipConfig, details: dict) -> Cache
         logger.warning("rebuilding %s: %s", path, err)
         return None
     problems = _config_differences(cache.manifest["config"], cfg)
+    stored_vac = cache.manifest.get("vac", {}).get("key", vac_key(None))
+    if stored_vac != vac:
+        problems.append(f"VAC source: cache has {stored_vac}, asked {vac}")
     if fingerprint_from_details(details) != cache.fingerprint:
         diffs = diff_fingerprint_details(cache.manifest["dataset"]["details"], details)
         problems += [f"dataset: {d}" for d in diffs] or ["dataset fingerprint differs"]

@@ -217,6 +217,24 @@ def _with(options):
 @click.option("--out", type=click.Path(file_okay=False), help="Cache directory.")
 @click.option("--force", is_flag=True, help="Rebuild even if a matching cache exists.")
 @click.option("--threads", type=int, default=None, help="Scoring threads (default: all CPUs).")
+@click.option(
+    "--vac",
+    "vac_spec",
+    default="off",
+    show_default=True,
+    help="VAC from frames: dinov2 | pixels | column:NAME | off.",
+)
+@click.option(
+    "--vac-model", default=None, help="DINOv2 model id or local directory (facebook/dinov2-small)."
+)
+@click.option(
+    "--vac-camera", multiple=True, help="Camera key (default the first); repeat to average."
+)
+@click.option("--vac-batch-size", default=64, show_default=True, help="Frames per encoder batch.")
+@click.option("--decode-workers", default=4, show_default=True, help="Video decoding threads.")
+@click.option(
+    "--strict", is_flag=True, help="Fail on the first episode whose frames cannot be read."
+)
 @_with(source_options)
 def score(
     dataset,
@@ -228,6 +246,12 @@ def score(
     out,
     force,
     threads,
+    vac_spec,
+    vac_model,
+    vac_camera,
+    vac_batch_size,
+    decode_workers,
+    strict,
     action_key,
     gripper_dims,
 ):
@@ -258,9 +282,24 @@ def score(
             task = bar.add_task("scoring", total=source.num_frames)
 
             def progress(stage, done, total):
-                bar.update(task, completed=done, total=total)
+                label = "decoding + encoding frames" if stage == "vac" else "scoring"
+                bar.update(task, completed=done, total=total, description=label)
 
+            vac = None
+            if vac_spec not in ("off", "none"):
+                from frameskip.visual.pipeline import VACSettings
+
+                vac = VACSettings(
+                    spec=vac_spec,
+                    model=vac_model,
+                    cameras=tuple(vac_camera),
+                    batch_size=vac_batch_size,
+                    decode_workers=decode_workers,
+                    strict=strict,
+                )
+                vac.key()
             kwargs = dict(
+                vac=vac,
                 config=cfg,
                 ratios=_parse_ratios(ratios),
                 out=out,
@@ -298,7 +337,7 @@ def _print_summary(cache, elapsed: float | None = None) -> None:
     console.print(table)
     failures = m.get("failures", [])
     console.print(f"cache: {cache.path}")
-    vac = m["vac"].get("encoder") or "off (uniform)"
+    vac = m["vac"].get("label") or "off (uniform)"
     console.print(
         f"preset {m['config']['preset']}  config {m['config_hash']}  "
         f"dataset {m['dataset']['fingerprint'][:12]}  "

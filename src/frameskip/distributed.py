@@ -26,6 +26,8 @@ from frameskip.cache import (
     _locked,
     default_cache_path,
     find_matching,
+    vac_key,
+    vac_settings,
 )
 from frameskip.config import resolve_config
 from frameskip.prune import check_ratio
@@ -93,8 +95,9 @@ def build_cache(source, *, group: Group, **kwargs) -> Cache:
     source = open_source(source)
     cfg = resolve_config(kwargs.get("config"))
     ratios = sorted({check_ratio(r) for r in kwargs.get("ratios", (0.2,))} | {1.0})
+    vac = vac_settings(kwargs.get("vac"))
     out = kwargs.get("out")
-    path = Path(out) if out is not None else default_cache_path(source, cfg)
+    path = Path(out) if out is not None else default_cache_path(source, cfg, vac)
     table = source.read_actions()
     details = source.fingerprint_details(table)
 
@@ -102,7 +105,7 @@ def build_cache(source, *, group: Group, **kwargs) -> Cache:
     reuse = torch.zeros(1, dtype=torch.int64)
     if group.rank == 0 and not kwargs.get("force"):
         with _locked(path):
-            reuse[0] = int(find_matching(path, cfg, details, ratios) is not None)
+            reuse[0] = int(find_matching(path, cfg, details, ratios, vac_key(vac)) is not None)
     dist.broadcast(reuse, src=0, group=group.pg)
 
     if not reuse.item():
@@ -112,7 +115,23 @@ def build_cache(source, *, group: Group, **kwargs) -> Cache:
         bounds = shard_bounds(table.lengths, group.world_size)
         offsets = table.offsets
         lo, hi = int(bounds[group.rank]), int(bounds[group.rank + 1])
-        local = _score_share(table, inputs, lo, hi)
+        vac_part = None
+        if vac is not None:  # each rank decodes and encodes the frames of its own share
+            from frameskip.visual.frames import FrameError
+            from frameskip.visual.pipeline import compute_vac
+
+            error = None
+            try:
+                vac_part = compute_vac(
+                    source, table, vac, cfg, action_scale=inputs.action_scale, lo=lo, hi=hi
+                )
+            except (ValueError, FrameError) as err:  # e.g. strict mode: stop every rank
+                error = str(err)
+            failed = torch.tensor([int(error is not None)])
+            dist.all_reduce(failed, op=dist.ReduceOp.MAX, group=group.pg)
+            if failed.item():
+                raise ValueError(error or "VAC failed on another rank (see its log)")
+        local = _score_share(table, inputs, lo, hi, None if vac_part is None else vac_part.vac)
         # Shares have known sizes on every rank: pad to the largest and gather on rank 0.
         sizes = offsets[bounds[1:]] - offsets[bounds[:-1]]
         width = max(int(sizes.max()), 1)
@@ -122,6 +141,10 @@ def build_cache(source, *, group: Group, **kwargs) -> Cache:
             [torch.zeros_like(mine) for _ in range(group.world_size)] if group.rank == 0 else None
         )
         dist.gather(mine, gathered, dst=0, group=group.pg)
+        shares = [None] * group.world_size if group.rank == 0 else None
+        if vac is not None:
+            summary = {k: getattr(vac_part, k) for k in ("failures", "frames_encoded", "seconds")}
+            dist.gather_object(summary, shares, dst=0, group=group.pg)
         if group.rank == 0:
             merged = np.concatenate(
                 [g[:, : int(n)].numpy() for g, n in zip(gathered, sizes)], axis=1
@@ -136,7 +159,7 @@ def build_cache(source, *, group: Group, **kwargs) -> Cache:
     return cache
 
 
-def _score_share(table, inputs: ScoringInputs, lo: int, hi: int) -> np.ndarray:
+def _score_share(table, inputs: ScoringInputs, lo: int, hi: int, vac=None) -> np.ndarray:
     """Scores of episodes [lo, hi) as a (fields, frames) float64 array."""
     offsets = table.offsets
     a, b = int(offsets[lo]), int(offsets[hi])
@@ -147,6 +170,7 @@ def _score_share(table, inputs: ScoringInputs, lo: int, hi: int) -> np.ndarray:
     scores = score_batch(
         table.actions[a:b],
         segments,
+        vac_raw=vac,
         gripper_dims=kw["gripper_dims"],
         tpi_prior=kw["tpi_prior"],
         config=kw["config"],

@@ -1,0 +1,1 @@
+"""Visual features for VAC: decoding sampled frames and encoding them (optional extras)."""
