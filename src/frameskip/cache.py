@@ -281,14 +281,8 @@ class Cache:
     # -- compatibility ------------------------------------------------------------------------
     def check_compatible(self, source=None, config: FrameSkipConfig | None = None) -> None:
         """Raise CacheMismatchError naming what differs from ``source`` / ``config``."""
-        problems = []
-        if config is not None:
-            problems += _config_differences(self.manifest["config"], config)
-        if source is not None:
-            details = source.fingerprint_details()
-            if fingerprint_from_details(details) != self.fingerprint:
-                diffs = diff_fingerprint_details(self.manifest["dataset"]["details"], details)
-                problems += [f"dataset: {d}" for d in diffs] or ["dataset fingerprint differs"]
+        details = source.fingerprint_details() if source is not None else None
+        problems = _mismatches(self.manifest, config, details)
         if problems:
             raise CacheMismatchError(
                 f"cache {self.path} does not match: "
@@ -768,13 +762,7 @@ def _try_load_matching(path: Path, cfg: FrameSkipConfig, details: dict, vac: dic
     except CacheError as err:
         logger.warning("rebuilding %s: %s", path, err)
         return None
-    problems = _config_differences(cache.manifest["config"], cfg)
-    stored_vac = cache.manifest.get("vac", {}).get("key", vac_key(None))
-    if stored_vac != vac:
-        problems.append(f"VAC source: cache has {stored_vac}, asked {vac}")
-    if fingerprint_from_details(details) != cache.fingerprint:
-        diffs = diff_fingerprint_details(cache.manifest["dataset"]["details"], details)
-        problems += [f"dataset: {d}" for d in diffs] or ["dataset fingerprint differs"]
+    problems = _mismatches(cache.manifest, cfg, details, vac)
     if problems:
         raise CacheMismatchError(
             f"cache {path} was built for something else: "
@@ -782,6 +770,23 @@ def _try_load_matching(path: Path, cfg: FrameSkipConfig, details: dict, vac: dic
             + " (pass --force / force=True to rebuild it, or choose another --out)"
         )
     return cache
+
+
+def _mismatches(manifest: dict, cfg=None, details: dict | None = None, vac=None) -> list[str]:
+    """What differs between a cache's manifest and a config, dataset details and VAC key
+    (each checked only when given)."""
+    problems = [] if cfg is None else _config_differences(manifest["config"], cfg)
+    if vac is not None:
+        stored = manifest.get("vac", {}).get("key", vac_key(None))
+        if stored != vac:
+            problems.append(f"VAC source: cache has {stored}, asked {vac}")
+    if (
+        details is not None
+        and fingerprint_from_details(details) != manifest["dataset"]["fingerprint"]
+    ):
+        diffs = diff_fingerprint_details(manifest["dataset"]["details"], details)
+        problems += [f"dataset: {d}" for d in diffs] or ["dataset fingerprint differs"]
+    return problems
 
 
 def _config_differences(stored: dict, cfg: FrameSkipConfig) -> list[str]:

@@ -216,36 +216,26 @@ def prune_batch(
 
 
 def _forced_for_config(actions, segments, gripper_dims, cfg, scale, change, transitions):
-    if actions is None:  # re-pruning stored scores: the stored signals stand in for actions
+    """The forced set from actions, or from the stored signals when ``actions`` is None."""
+    dims = None
+    if actions is None:  # re-pruning stored scores
         if change is None or transitions is None:
             raise ValueError("pruning without actions needs the stored change and transitions")
-        return forced_mask(
-            None,
-            segments,
-            gripper_dims=None,
-            fraction=cfg.pruning.action_change_fraction,
-            transition_tol=cfg.importance.gripper_transition_tol,
-            change=change,
-            transitions=transitions,
-        )
-    actions = np.asarray(actions, dtype=np.float64)
-    if actions.ndim == 1:
-        actions = actions[:, None]
-    if actions.shape[0] != segments.n_frames:
-        raise ValueError(
-            f"actions have {actions.shape[0]} rows but the scores cover {segments.n_frames} frames"
-        )
-    dims = normalise_dims(gripper_dims, actions.shape[1])
-    if change is None:
-        check_finite(actions, segments, "action")
-        if scale is None:
-            scale = action_scale(actions, cfg.importance.action_scaling)
-        scaled = actions if scale is None else actions / scale
-        _, change = action_change(scaled, segments)
-    if transitions is None and dims is not None:
-        transitions = gripper_transitions(
-            actions, segments, dims, cfg.importance.gripper_transition_tol
-        )
+    else:
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.ndim == 1:
+            actions = actions[:, None]
+        if actions.shape[0] != segments.n_frames:
+            raise ValueError(
+                f"actions have {actions.shape[0]} rows but the scores cover "
+                f"{segments.n_frames} frames"
+            )
+        dims = normalise_dims(gripper_dims, actions.shape[1])
+        if change is None:
+            check_finite(actions, segments, "action")
+            if scale is None:
+                scale = action_scale(actions, cfg.importance.action_scaling)
+            _, change = action_change(actions if scale is None else actions / scale, segments)
     return forced_mask(
         actions,
         segments,
