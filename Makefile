@@ -17,12 +17,16 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[$(EXTRAS)]'
 	touch $@
 
-# FFmpeg's shared libraries let torchcodec (LeRobot's default video decoder) decode video.
+# System libraries: FFmpeg (torchcodec video decoding), EGL/Mesa (headless MuJoCo rendering
+# for the Meta-World harness), Chromium (the HTML report's rendering test).
+SYSTEM_PACKAGES := ffmpeg libegl1 libegl-mesa0 libgl1-mesa-dri chromium
 system-deps:
-	@command -v ffmpeg >/dev/null 2>&1 || { \
+	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "ok installed" || echo $$p; done); \
+	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
-	    echo "installing ffmpeg (apt)"; apt-get update -qq && apt-get install -y -qq ffmpeg >/dev/null; \
-	  else echo "warning: ffmpeg not found; install it for video decoding (apt-get install ffmpeg)"; fi; }
+	    echo "installing $$missing (apt)"; apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
+	  else echo "warning: missing system packages: $$missing (apt-get install them)"; fi; \
+	fi
 
 setup: system-deps $(STAMP)
 

@@ -397,3 +397,14 @@ def annotate(dataset, fraction, seed, out, action_key, gripper_dims):
     if skipped:
         listed = ", ".join(map(str, skipped))
         console.print(f"no gripper transition in episode(s) {listed}: left out")
+
+
+def _register_optional_commands() -> None:
+    """The report commands (their heavy imports load lazily)."""
+    from frameskip.report.cli import COMMANDS
+
+    for command in COMMANDS:
+        main.add_command(command)
+
+
+_register_optional_commands()

@@ -21,7 +21,7 @@ def still_arm_moving_scene(tmp_path_factory, hf_offline):
     pytest.importorskip("lerobot")
     rng = np.random.default_rng(0)
     episodes = []
-    for e in range(3):
+    for _ in range(3):
         n = 50
         actions = np.cumsum(rng.normal(0, 0.3, size=(n, 4)), axis=0)
         actions[20:30] = actions[19]

@@ -1,0 +1,70 @@
+import numpy as np
+from click.testing import CliRunner
+from PIL import Image
+
+from frameskip.report.cli import COMMANDS, compare_command, inspect_command, report_command
+
+
+def run(command, args):
+    result = CliRunner().invoke(command, [str(a) for a in args])
+    return result
+
+
+def test_commands_are_named_for_the_main_group():
+    assert [c.name for c in COMMANDS] == ["inspect", "report", "compare"]
+
+
+def test_inspect_writes_the_figure_with_thumbnails(real_full, lerobot_v30_real, tmp_path):
+    out = tmp_path / "figs" / "ep1.png"
+    result = run(
+        inspect_command,
+        [real_full.path, "--episode", 1, "--dataset", lerobot_v30_real, "--dpi", 50, "--out", out],
+    )
+    assert result.exit_code == 0, result.output
+    assert f"episode 1 -> {out}" in result.output
+    image = np.asarray(Image.open(out).convert("RGB"))
+    assert image.shape[1] == 600 and image.std() > 20  # 12 in at 50 dpi
+
+
+def test_inspect_ratios_and_errors(real_full, memory_cache, tmp_path):
+    out = tmp_path / "a.png"
+    ok = run(inspect_command, [real_full.path, "-e", 0, "--ratios", "0.15,0.3", "--out", out])
+    assert ok.exit_code == 0, ok.output and out.is_file()
+    no_data = run(inspect_command, [memory_cache.path, "-e", 0, "--dpi", 40, "--out", out])
+    assert no_data.exit_code == 0 and "without thumbnails" in no_data.output
+    missing = run(inspect_command, [real_full.path, "-e", 99, "--out", out])
+    assert missing.exit_code == 1 and "episode 99 is not in the cache" in missing.output
+    bad = run(inspect_command, [real_full.path, "-e", 0, "--ratios", "0,2", "--out", out])
+    assert bad.exit_code == 2 and "(0, 1]" in bad.output
+    not_a_cache = run(inspect_command, [tmp_path, "-e", 0, "--out", out])
+    assert not_a_cache.exit_code == 1 and "manifest.json" in not_a_cache.output
+
+
+def test_report_command(real_full, tmp_path):
+    out = tmp_path / "site"
+    result = run(report_command, [real_full.path, "--out", out, "--episodes", 2, "--dpi", 40])
+    assert result.exit_code == 0, result.output
+    assert "2 of 8 episodes" in result.output
+    assert (out / "index.html").is_file()
+    assert len(list(out.glob("episode-*.html"))) == 2
+    everything = run(
+        report_command,
+        [real_full.path, "--out", tmp_path / "all", "--episodes", -1, "--thumbnails", 0],
+    )
+    assert everything.exit_code == 0, everything.output
+    assert len(list((tmp_path / "all").glob("episode-*.html"))) == 8
+
+
+def test_compare_command(real_full, real_avi, tmp_path):
+    same = run(compare_command, [real_full.path, real_full.path])
+    assert same.exit_code == 0, same.output
+    rows = [line.split() for line in same.output.splitlines() if line.strip()[:3] in ("0.1", "0.2")]
+    assert rows and all(row[4] == "1.000" for row in rows)
+
+    plot = tmp_path / "cmp.png"
+    diff = run(compare_command, [real_full.path, real_avi.path, "--per-episode", "--plot", plot])
+    assert diff.exit_code == 0, diff.output
+    assert "per episode" in diff.output and "J @ 0.2" in diff.output
+    assert plot.is_file() and Image.open(plot).size[0] > 100
+    only = run(compare_command, [real_full.path, real_avi.path, "--ratios", "0.3"])
+    assert only.exit_code == 0 and "0.3" in only.output
