@@ -81,43 +81,74 @@ config_option = click.option(
 
 @main.command()
 @click.option(
-    "--root",
-    default="demo-data/pick-place",
+    "--source",
+    type=click.Choice(["metaworld", "pick-place", "arrays"]),
+    default="metaworld",
     show_default=True,
-    type=click.Path(file_okay=False),
-    help="Where the demo LeRobot dataset lives.",
+    help="metaworld: scripted-expert demos recorded in MuJoCo; pick-place: a rendered "
+    "synthetic LeRobot dataset; arrays: in-memory synthetic trajectories (no dataset).",
 )
-@click.option("--episodes", default=16, show_default=True, help="Episodes of a new dataset.")
+@click.option("--out", default="demo-data", show_default=True, type=click.Path(file_okay=False))
 @click.option(
-    "--synthetic",
-    is_flag=True,
-    help="Score in-memory synthetic trajectories instead (no dataset, no lerobot).",
+    "--tasks", default="pick-place-v3,assembly-v3", show_default=True, help="Meta-World tasks."
 )
+@click.option("--demos", default=5, show_default=True, help="Demonstrations per task / episodes.")
+@click.option("--vac", "vac_spec", default="pixels", show_default=True, help="VAC encoder.")
 @click.option("--seed", default=0, show_default=True)
 @ratios_option
 @preset_option
 @config_option
-def demo(root, episodes, synthetic, seed, ratios, preset_name, config_file):
-    """The main job on a small default input: create a demo LeRobot v3.0 dataset (once),
-    score it and print the summary."""
+def demo(source, out, tasks, demos, vac_spec, seed, ratios, preset_name, config_file):
+    """The main job on a small default input: record a few Meta-World demonstrations into a
+    LeRobot v3.0 dataset (once), score them and write an HTML report."""
     cfg = _load_config(preset_name, config_file)
-    if synthetic:
-        _synthetic_demo(episodes, seed, _parse_ratios(ratios), cfg)
+    out = Path(out)
+    if source == "arrays":
+        _synthetic_demo(demos, seed, _parse_ratios(ratios), cfg)
         return
     from frameskip.cache import Cache
-    from frameskip.demo_data import make_lerobot_demo_dataset
 
-    root = Path(root)
-    if not (root / "meta" / "info.json").exists():
-        with console.status(f"creating a {episodes}-episode LeRobot dataset at {root}"):
+    if source == "metaworld":
+        import dataclasses
+
+        from frameskip.bench.collect import collect
+        from frameskip.bench.config import CollectSpec
+
+        spec = dataclasses.replace(
+            CollectSpec(),
+            tasks=tuple(t for t in tasks.split(",") if t),
+            demos_per_task=demos,
+            seed=seed,
+        )
+        with console.status("recording Meta-World demonstrations (MuJoCo, scripted experts)"):
             with _quiet_native_output():
-                make_lerobot_demo_dataset(root, n_episodes=episodes, seed=seed)
-        console.print(f"created the demo dataset {root}")
+                collection = collect(spec, out / "metaworld")
+        root = collection.dataset
+        console.print(
+            f"dataset: {root} ({len(collection.episodes)} successful demonstrations of "
+            f"{', '.join(collection.tasks)})"
+        )
+    else:
+        from frameskip.demo_data import make_lerobot_demo_dataset
+
+        root = out / "pick-place"
+        if not (root / "meta" / "info.json").exists():
+            with console.status(f"creating a {demos}-episode LeRobot dataset at {root}"):
+                with _quiet_native_output():
+                    make_lerobot_demo_dataset(root, n_episodes=demos, seed=seed)
     start = time.perf_counter()
     cache = Cache.build(
-        root, config=cfg, ratios=_parse_ratios(ratios), out=root.parent / "cache" / cfg.hash()
+        root,
+        config=cfg,
+        ratios=_parse_ratios(ratios),
+        vac=None if vac_spec == "off" else vac_spec,
+        out=out / "cache" / f"{root.parent.name}-{cfg.hash()}-{vac_spec}",
     )
     _print_summary(cache, time.perf_counter() - start)
+    from frameskip.report.html import build_report
+
+    report = build_report(cache, out / "report", dataset=root, episodes=4, seed=seed)
+    console.print(f"report: {report.index} (open it in a browser; it works offline)")
 
 
 @contextlib.contextmanager
@@ -400,10 +431,11 @@ def annotate(dataset, fraction, seed, out, action_key, gripper_dims):
 
 
 def _register_optional_commands() -> None:
-    """The report commands (their heavy imports load lazily)."""
+    """The report commands and the benchmark harness (their heavy imports load lazily)."""
+    from frameskip.bench.cli import bench
     from frameskip.report.cli import COMMANDS
 
-    for command in COMMANDS:
+    for command in (*COMMANDS, bench):
         main.add_command(command)
 
 

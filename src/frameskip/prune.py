@@ -100,10 +100,15 @@ def random_keys(segments: Segments, seed: int) -> np.ndarray:
     Reproducible per seed and episode, independent of how trajectories are batched.
     """
     ep = segments.episode_indices[segments.seg].astype(np.uint64)
+    with np.errstate(over="ignore"):  # the hash relies on uint64 wraparound
+        return _splitmix(ep, segments.t.astype(np.uint64), seed)
+
+
+def _splitmix(ep: np.ndarray, t: np.ndarray, seed: int) -> np.ndarray:
     x = (
         np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15)
         ^ ep * np.uint64(0xBF58476D1CE4E5B9)
-        ^ segments.t.astype(np.uint64) * np.uint64(0x94D049BB133111EB)
+        ^ t * np.uint64(0x94D049BB133111EB)
     )
     for shift, mult in ((30, 0xBF58476D1CE4E5B9), (27, 0x94D049BB133111EB)):
         x = (x ^ (x >> np.uint64(shift))) * np.uint64(mult)

@@ -1,0 +1,445 @@
+"""Paper-shaped tables from finished runs, and where retained frames fall.
+
+* Table 5 (per step budget): variants x tasks at the pruned ratio; each cell is the mean
+  success rate over training seeds with a 95% Student-t interval over seeds (each seed's
+  rate is over the task's evaluation episodes). ``Avg`` averages the tasks per seed first.
+  ``delta`` is Avg minus the full-frame Avg with a 95% two-level bootstrap interval
+  (seeds resampled within each arm, then episodes within each seed and task).
+* Table 3 (per sweep budget): retention ratios of the sweep variant x tasks (1.0 is the
+  full-frame run).
+* Warmup table (optional): warmup lengths of the sweep variant at the pruned ratio.
+* Retention analysis: per variant's cache at the pruned ratio, the share of stage events
+  (grasp, release, success; all episodes, read from the simulator) with a retained frame
+  within +-2 frames, and the share of frames, retained frames and training samples (a
+  retained frame is drawn in proportion to the gap before it) in each phase (approach:
+  before the grasp; carry: grasp to success; release: after success).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from frameskip.bench.config import FULL_FRAME, BenchConfig, RunSpec
+
+logger = logging.getLogger(__name__)
+
+CONFIDENCE = 0.95
+BOOTSTRAP = 4000
+EVENT_WINDOW = 2
+PHASES = ("approach", "carry", "release")
+
+
+# -- statistics -----------------------------------------------------------------------------------
+
+
+def t_quantile(df: int, q: float = 0.975) -> float:
+    try:
+        from scipy.stats import t
+
+        return float(t.ppf(q, df))
+    except ImportError:  # pragma: no cover - scipy comes with scikit-learn
+        table = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365}
+        return table.get(df, 1.96)
+
+
+def seed_interval(values: Sequence[float]) -> dict:
+    """Mean and 95% Student-t interval over seeds (no interval with one seed)."""
+    x = np.asarray(values, dtype=np.float64)
+    n = x.size
+    mean = float(x.mean()) if n else float("nan")
+    if n < 2:
+        return {"mean": mean, "lo": None, "hi": None, "half": None, "n_seeds": int(n)}
+    half = t_quantile(n - 1) * float(x.std(ddof=1)) / math.sqrt(n)
+    return {"mean": mean, "lo": mean - half, "hi": mean + half, "half": half, "n_seeds": int(n)}
+
+
+def bootstrap_delta(
+    arm: Sequence[np.ndarray], baseline: Sequence[np.ndarray], reps: int = BOOTSTRAP, seed: int = 0
+) -> dict:
+    """Difference of task-averaged success (arm - baseline), two-level bootstrap.
+
+    Each argument is a list over seeds of (tasks, episodes) bool arrays. Returns the point
+    difference and the 2.5% / 97.5% bootstrap quantiles.
+    """
+    rng = np.random.default_rng(seed)
+
+    def draws(runs) -> np.ndarray:
+        x = np.stack([np.asarray(r, dtype=np.float64) for r in runs])  # (S, T, E)
+        n_seeds, n_tasks, n_eps = x.shape
+        seeds = rng.integers(0, n_seeds, size=(reps, n_seeds))
+        eps = rng.integers(0, n_eps, size=(reps, n_seeds, n_tasks, n_eps))
+        picked = x[seeds[:, :, None, None], np.arange(n_tasks)[None, None, :, None], eps]
+        return picked.mean(axis=(1, 2, 3))  # (reps,)
+
+    point = float(np.mean([np.mean(r) for r in arm]) - np.mean([np.mean(r) for r in baseline]))
+    diffs = draws(arm) - draws(baseline)
+    lo, hi = np.quantile(diffs, [0.025, 0.975])
+    return {"mean": point, "lo": float(lo), "hi": float(hi)}
+
+
+# -- assembling -----------------------------------------------------------------------------------
+
+
+def _index(records: Sequence[dict], digests: dict[str, str] | None) -> dict[str, dict]:
+    out = {}
+    for rec in records:
+        if digests is not None and digests.get(rec["run_id"]) not in (None, rec["digest"]):
+            logger.warning("ignoring %s: made with other settings or data", rec["run_id"])
+            continue
+        out[rec["run_id"]] = rec
+    return out
+
+
+def _arm(index: dict, specs: Sequence[RunSpec], tasks: Sequence[str]) -> dict:
+    """Cells of one table row from the runs of ``specs`` (one per seed)."""
+    runs = [index[s.run_id] for s in specs if s.run_id in index]
+    cells = {t: seed_interval([r["success"][t] for r in runs]) for t in tasks}
+    avg = seed_interval([float(np.mean([r["success"][t] for t in tasks])) for r in runs])
+    episodes = [np.array([r["episodes"][t]["success"] for t in tasks], dtype=bool) for r in runs]
+    return {
+        "cells": cells,
+        "avg": avg,
+        "seeds": [r["spec"]["seed"] for r in runs],
+        "per_seed": {t: [r["success"][t] for r in runs] for t in tasks},
+        "missing": [s.run_id for s in specs if s.run_id not in index],
+        "_episodes": episodes,
+    }
+
+
+def _add_delta(rows: list[dict], baseline_key: str, key: str) -> None:
+    base = next((r for r in rows if r[key] == baseline_key), None)
+    for row in rows:
+        if base is None or not row["_episodes"] or not base["_episodes"] or row is base:
+            row["delta"] = None
+        else:
+            row["delta"] = bootstrap_delta(row["_episodes"], base["_episodes"])
+    for row in rows:
+        row.pop("_episodes", None)
+
+
+def build_tables(cfg: BenchConfig, records: Sequence[dict], digests=None) -> dict:
+    """All tables of ``cfg`` from run records (see the module docstring)."""
+    index = _index(records, digests)
+    tasks = list(cfg.collect.tasks)
+    episodes = cfg.eval.episodes
+    out: dict = {"tasks": tasks, "seeds": list(cfg.seeds), "episodes_per_task": episodes}
+
+    table5 = []
+    for steps in cfg.budgets:
+        warmup = cfg.warmup_steps(steps)
+        seeds = cfg.seeds_for(steps)
+        rows = []
+        for variant in cfg.variants:
+            specs = [RunSpec.make(variant, cfg.pruned_ratio, warmup, steps, s) for s in seeds]
+            rows.append({"variant": variant, **_arm(index, specs, tasks)})
+        _add_delta(rows, FULL_FRAME, "variant")
+        table5.append(
+            {
+                "steps": steps,
+                "ratio": cfg.pruned_ratio,
+                "warmup": warmup,
+                "seeds": list(seeds),
+                "rows": rows,
+            }
+        )
+    out["table5"] = table5
+
+    table3 = []
+    for steps in cfg.sweep_budgets:
+        warmup = cfg.warmup_steps(steps)
+        seeds = cfg.seeds_for(steps)
+        rows = []
+        for ratio in cfg.sweep_ratios:
+            specs = [RunSpec.make(cfg.sweep_variant, ratio, warmup, steps, s) for s in seeds]
+            rows.append({"ratio": ratio, **_arm(index, specs, tasks)})
+        _add_delta(rows, 1.0, "ratio")
+        table3.append(
+            {
+                "steps": steps,
+                "variant": cfg.sweep_variant,
+                "warmup": warmup,
+                "seeds": list(seeds),
+                "rows": rows,
+            }
+        )
+    out["table3"] = table3
+
+    warm = []
+    if cfg.warmup_sweep:
+        for steps in cfg.sweep_budgets:
+            seeds = cfg.seeds_for(steps)
+            rows = []
+            for frac in sorted({cfg.warmup_fraction, *cfg.warmup_sweep}):
+                w = cfg.warmup_steps(steps, frac)
+                specs = [
+                    RunSpec.make(cfg.sweep_variant, cfg.pruned_ratio, w, steps, s) for s in seeds
+                ]
+                rows.append({"warmup": w, "warmup_fraction": frac, **_arm(index, specs, tasks)})
+            for row in rows:
+                row.pop("_episodes", None)
+            warm.append(
+                {"steps": steps, "variant": cfg.sweep_variant, "seeds": list(seeds), "rows": rows}
+            )
+    out["warmup"] = warm
+    return out
+
+
+# -- where retained frames fall -------------------------------------------------------------------
+
+
+def _phase_of(length: int, events: dict) -> np.ndarray:
+    """(T,) phase index per frame (0 approach, 1 carry, 2 release)."""
+    t = np.arange(length)
+    grasp = events.get("grasp", 0)
+    success = events.get("success", length - 1)
+    phase = np.where(t < grasp, 0, np.where(t <= success, 1, 2))
+    return phase
+
+
+def retention_analysis(
+    caches: dict[str, object], episodes: Sequence[dict], ratio: float, window: int = EVENT_WINDOW
+) -> dict:
+    """Stage events near retained frames, and phase shares, per cache (see module docstring).
+
+    Args:
+        caches: label -> ``frameskip.Cache``.
+        episodes: ``collection.json``'s episodes (``episode_index``, ``length``, ``events``).
+    """
+    out = {}
+    for label, cache in caches.items():
+        near: dict[str, list[bool]] = {}
+        frames = np.zeros(len(PHASES))
+        kept = np.zeros(len(PHASES))
+        sampled = np.zeros(len(PHASES))
+        n_kept = n_frames = 0
+        largest: list[int] = []
+        for ep in episodes:
+            length = int(ep["length"])
+            retained = np.asarray(cache.retained(int(ep["episode_index"]), ratio), dtype=np.int64)
+            for name, frame in ep["events"].items():
+                near.setdefault(name, []).append(
+                    bool(np.any(np.abs(retained - int(frame)) <= window))
+                )
+            phase = _phase_of(length, ep["events"])
+            gaps = np.diff(np.concatenate([[-1], retained]))
+            largest.append(int(max(gaps.max(), length - 1 - retained[-1])))
+            gaps[-1] += length - 1 - retained[-1]  # frames past the last one remap to it
+            frames += np.bincount(phase, minlength=len(PHASES))
+            kept += np.bincount(phase[retained], minlength=len(PHASES))
+            sampled += np.bincount(phase[retained], weights=gaps, minlength=len(PHASES))
+            n_kept += retained.size
+            n_frames += length
+        out[label] = {
+            "near_event": {k: float(np.mean(v)) for k, v in sorted(near.items())},
+            "events": {k: len(v) for k, v in sorted(near.items())},
+            "phase_share": {
+                p: {
+                    "frames": float(frames[i] / frames.sum()),
+                    "retained": float(kept[i] / kept.sum()),
+                    "sampled": float(sampled[i] / sampled.sum()),
+                }
+                for i, p in enumerate(PHASES)
+            },
+            "achieved": n_kept / max(n_frames, 1),
+            "largest_gap_mean": float(np.mean(largest)),
+        }
+    return out
+
+
+def uniform_near_event(episodes: Sequence[dict], ratio: float, window: int = EVENT_WINDOW) -> float:
+    """Expected share of events with a retained frame within ``window`` under a uniform
+    random choice of ``floor(ratio T)`` frames (hypergeometric, averaged over events)."""
+    probs = []
+    for ep in episodes:
+        length = int(ep["length"])
+        k = min(length, max(5, int(math.floor(ratio * length + 1e-9))))
+        for frame in ep["events"].values():
+            lo, hi = max(0, int(frame) - window), min(length - 1, int(frame) + window)
+            m = hi - lo + 1
+            # P(no retained frame among the m window frames)
+            p_none = math.comb(length - m, k) / math.comb(length, k) if length - m >= k else 0.0
+            probs.append(1.0 - p_none)
+    return float(np.mean(probs)) if probs else float("nan")
+
+
+# -- markdown -------------------------------------------------------------------------------------
+
+
+def _short(task: str) -> str:
+    return task.removesuffix("-v3")
+
+
+def _cell(stat: dict) -> str:
+    if stat["n_seeds"] == 0:
+        return "—"
+    if stat["half"] is None:
+        return f"{stat['mean']:.2f}"
+    return f"{stat['mean']:.2f} ± {stat['half']:.2f}"
+
+
+def _delta(delta: dict | None) -> str:
+    if not delta:
+        return "—"
+    return f"{delta['mean']:+.2f} [{delta['lo']:+.2f}, {delta['hi']:+.2f}]"
+
+
+def _table(head: str, rows: list[dict], key: str, tasks: list[str], fmt) -> list[str]:
+    lines = [
+        f"| {head} | " + " | ".join(_short(t) for t in tasks) + " | Avg | Δ Avg (95% bootstrap) |",
+        "|---" * (len(tasks) + 3) + "|",
+    ]
+    for row in rows:
+        cells = " | ".join(_cell(row["cells"][t]) for t in tasks)
+        lines.append(
+            f"| {fmt(row[key])} | {cells} | **{_cell(row['avg'])}** | {_delta(row.get('delta'))} |"
+        )
+    return lines
+
+
+def to_markdown(tables: dict, analysis: dict | None = None) -> str:
+    """The tables as markdown (cells: mean ± 95% t half-width over seeds)."""
+    tasks = tables["tasks"]
+    eps = tables["episodes_per_task"]
+    lines: list[str] = []
+    for t5 in tables["table5"]:
+        n_seeds = len(t5["seeds"])
+        lines += [
+            f"**Table 5 — ablation at r = {t5['ratio']:g}, {t5['steps']} steps "
+            f"(warmup {t5['warmup']}, then 5 pruned : 1 full).** Success rate, mean ± 95% "
+            f"t-interval over {n_seeds} training seeds, {eps} episodes per task and seed; "
+            "Δ: Avg minus full-frame.",
+            "",
+            *_table("variant", t5["rows"], "variant", tasks, str),
+            "",
+        ]
+    for t3 in tables["table3"]:
+        lines += [
+            f"**Table 3 — retention sweep ({t3['variant']}, {t3['steps']} steps, warmup "
+            f"{t3['warmup']}, {len(t3['seeds'])} seeds).** r = 1.0 is the full-frame run; "
+            "Δ: Avg minus r = 1.0.",
+            "",
+            *_table("r", t3["rows"], "ratio", tasks, lambda r: f"{r:g}"),
+            "",
+        ]
+    for tw in tables.get("warmup", []):
+        lines += [
+            f"**Warmup sweep ({tw['variant']}, {tw['steps']} steps).**",
+            "",
+            *_table("warmup steps", tw["rows"], "warmup", tasks, str),
+            "",
+        ]
+    if analysis:
+        lines += analysis_markdown(analysis)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def analysis_markdown(analysis: dict) -> list[str]:
+    ratio = analysis["ratio"]
+    per = analysis["caches"]
+    events = sorted({e for v in per.values() for e in v["near_event"]})
+    head = " | ".join(f"{e} ±{EVENT_WINDOW}" for e in events)
+    lines = [
+        f"**Where retained frames fall (r = {ratio:g}).** Share of stage events with a retained "
+        f"frame within ±{EVENT_WINDOW} frames; then per phase the share of retained frames and "
+        "of training samples (remap weight), and the mean over episodes of the largest "
+        "stretch of frames remapped to one retained frame — frames: "
+        + ", ".join(
+            f"{p} {next(iter(per.values()))['phase_share'][p]['frames']:.2f}" for p in PHASES
+        )
+        + ".",
+        "",
+        f"| cache | {head} | "
+        + " | ".join(f"{p} kept / sampled" for p in PHASES)
+        + " | largest gap |",
+        "|---" * (2 + len(events) + len(PHASES)) + "|",
+    ]
+    for label, v in per.items():
+        near = " | ".join(f"{v['near_event'].get(e, float('nan')):.2f}" for e in events)
+        share = " | ".join(
+            f"{v['phase_share'][p]['retained']:.2f} / {v['phase_share'][p]['sampled']:.2f}"
+            for p in PHASES
+        )
+        gap = v.get("largest_gap_mean")
+        lines.append(f"| {label} | {near} | {share} | {'—' if gap is None else f'{gap:.1f}'} |")
+    if "uniform_expectation" in analysis:
+        lines.append(
+            "| uniform expectation | "
+            + " | ".join(f"{analysis['uniform_expectation']:.2f}" for _ in events)
+            + " | "
+            + " | ".join("—" for _ in PHASES)
+            + " | — |"
+        )
+    lag = analysis.get("grasp_lag_after_close_command")
+    if lag:
+        lines += [
+            "",
+            f"The simulator's grasp (object held) comes {lag['mean']:.1f} frames after the "
+            f"gripper command's closing edge on average ({lag['min']}..{lag['max']}).",
+        ]
+    lines.append("")
+    return lines
+
+
+def analysis_for(cfg: BenchConfig, out: str | Path) -> dict | None:
+    """:func:`retention_analysis` of the configuration's caches at the pruned ratio."""
+    from frameskip import Cache
+    from frameskip.bench.collect import Collection
+    from frameskip.bench.runner import CACHES_DIR, DATA_DIR, cache_name
+
+    out = Path(out)
+    try:
+        collection = Collection.load(out / DATA_DIR)
+    except FileNotFoundError:
+        return None
+    caches = {}
+    for variant in cfg.variants:
+        if variant == FULL_FRAME:
+            continue
+        name = cache_name(variant, cfg.seeds[0])
+        try:
+            caches[variant if variant != "random" else f"random (seed {cfg.seeds[0]})"] = (
+                Cache.load(out / CACHES_DIR / name)
+            )
+        except Exception:  # noqa: BLE001 - missing caches are left out of the analysis
+            logger.warning("no cache %s for the analysis", name)
+    if not caches:
+        return None
+    episodes, lags = with_command_edges(collection.episodes, out / DATA_DIR / "signals.npz")
+    return {
+        "ratio": cfg.pruned_ratio,
+        "window": EVENT_WINDOW,
+        "caches": retention_analysis(caches, episodes, cfg.pruned_ratio),
+        "uniform_expectation": uniform_near_event(episodes, cfg.pruned_ratio),
+        "events_from": "simulator (info / contacts), every episode; close command: the "
+        "recorded gripper command's closing edge",
+        "grasp_lag_after_close_command": lags,
+    }
+
+
+def with_command_edges(episodes: Sequence[dict], signals_path: Path) -> tuple[list[dict], dict]:
+    """Episodes with a ``close command`` event (the gripper command's closing edge, from
+    ``signals.npz``) added, and the lag in frames from it to the simulator's grasp."""
+    if not Path(signals_path).is_file():
+        return list(episodes), {}
+    signals = np.load(signals_path)
+    out, lags = [], []
+    for ep in episodes:
+        key = f"gripper_{int(ep['episode_index'])}"
+        ep = dict(ep, events=dict(ep["events"]))
+        if key in signals.files:
+            g = signals[key]
+            closed = g > g[0] + 0.5 * (g.max() - g[0])
+            if g.max() - g[0] >= 0.1 and closed.any():
+                ep["events"]["close command"] = int(np.argmax(closed))
+                if "grasp" in ep["events"]:
+                    lags.append(ep["events"]["grasp"] - ep["events"]["close command"])
+        out.append(ep)
+    if not lags:
+        return out, {}
+    lag = np.asarray(lags)
+    return out, {"mean": float(lag.mean()), "min": int(lag.min()), "max": int(lag.max())}

@@ -1,0 +1,84 @@
+"""Stage events from the simulator's signals, annotation files, expert rollouts."""
+
+import numpy as np
+import pytest
+
+from frameskip.annotations import load_annotations
+from frameskip.bench.collect import annotation_subset, stage_events, write_annotations
+from frameskip.bench.config import CollectSpec
+
+
+def _signals(length=30, grasp_info_at=12, touch=(10, 25), close_at=9, success_at=20):
+    t = np.arange(length)
+    success = t >= success_at
+    grasp = (t >= grasp_info_at) & (t < 24) if grasp_info_at is not None else np.zeros(length, bool)
+    touching = (t >= touch[0]) & (t < touch[1])
+    gripper = np.where((t >= close_at) & (t <= success_at), 1.0, 0.0)
+    gripper[success_at + 1 :] = -1.0
+    return success, grasp, touching, gripper
+
+
+def test_events_from_info():
+    events, sources = stage_events(*_signals())
+    assert events == {"success": 20, "grasp": 12, "release": 25}
+    assert sources == {"success": "info", "grasp": "info", "release": "contact"}
+
+
+def test_events_fall_back_to_contact_and_command():
+    success, _, touching, gripper = _signals(grasp_info_at=None)
+    events, sources = stage_events(success, np.zeros(30, bool), touching, gripper)
+    assert events["grasp"] == 10 and sources["grasp"] == "contact"
+    events, sources = stage_events(success, np.zeros(30, bool), np.zeros(30, bool), gripper)
+    assert events == {"success": 20, "grasp": 9, "release": 21}
+    assert sources["grasp"] == "command" and sources["release"] == "contact"
+    # a gripper that never moves gives no grasp / release
+    events, _ = stage_events(success, np.zeros(30, bool), touching, np.zeros(30))
+    assert events == {"success": 20}
+
+
+def test_annotation_file_from_info(tmp_path):
+    eps = []
+    for i in range(40):
+        events, _ = stage_events(*_signals(success_at=15 + i % 5))
+        eps.append({"episode_index": i, "length": 30, "events": events})
+    subset = annotation_subset(40, 0.05, seed=0)
+    assert len(subset) == 2 and np.array_equal(subset, annotation_subset(40, 0.05, seed=0))
+    path = write_annotations(eps, subset, tmp_path / "stages.yaml")
+    ann = load_annotations(path)
+    assert [e.episode_index for e in ann.episodes] == subset.tolist()
+    ep = ann.episodes[0]
+    assert [s.label for s in ep.stages] == ["grasp", "success", "release"]
+    assert ep.stages[0].frame == 12 and ep.length == 30
+    assert ann.fit_prior(n_components=3, seed=0) is not None
+    assert len(annotation_subset(5, 0.05, seed=1)) == 1
+
+
+def test_expert_rollout_records_clean_clipped_actions_and_pauses():
+    pytest.importorskip("metaworld")
+    from frameskip.bench.collect import rollout_expert
+    from frameskip.bench.sim import make_env
+
+    env = make_env("pick-place-v3")
+    spec = CollectSpec(tasks=("pick-place-v3",), noise=0.2, tail=6)
+    a = rollout_expert(env, "pick-place-v3", 0, spec, render=False)
+    b = rollout_expert(env, "pick-place-v3", 0, spec, render=False)
+    np.testing.assert_array_equal(a.actions, b.actions)
+    assert a.success_step is not None and a.length == a.success_step + 1 + spec.tail
+    assert np.abs(a.actions).max() <= 1.0
+    assert np.all(a.actions[a.success_step + 1 :, 3] == -1.0)  # the release tail
+    paused = CollectSpec(tasks=("pick-place-v3",), pause_rate=3.0, pause_len=(4, 4))
+    c = rollout_expert(env, "pick-place-v3", 0, paused, render=False)
+    assert c.pauses and all(n == 4 for _, n in c.pauses)
+    start = c.pauses[0][0]
+    assert np.all(c.actions[start : start + 4, :3] == 0.0)
+
+
+def test_closed_is_relative_to_the_initial_command():
+    # assembly's expert: 0 (open) -> 0.6 (closed) -> -1 (the release tail)
+    t = np.arange(40)
+    gripper = np.where(t < 12, 0.0, 0.6)
+    gripper[31:] = -1.0
+    none = np.zeros(40, bool)
+    events, sources = stage_events(t >= 30, none, none, gripper)
+    assert events == {"success": 30, "grasp": 12, "release": 31}
+    assert sources["grasp"] == "command"

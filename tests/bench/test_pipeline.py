@@ -1,0 +1,100 @@
+"""The smoke configuration end to end (collect, score, train, evaluate, tables) and resume."""
+
+import json
+
+import numpy as np
+import pytest
+
+from frameskip.bench.config import get_config
+from frameskip.training.schedule import RatioSchedule
+
+
+def test_smoke_pipeline_end_to_end(smoke_run):
+    out, output = smoke_run
+    cfg = get_config("smoke")
+    collection = json.loads((out / "data" / "collection.json").read_text())
+    assert collection["per_task"]["pick-place-v3"]["kept"] == cfg.collect.demos_per_task
+    info = json.loads((out / "data" / "dataset" / "meta" / "info.json").read_text())
+    assert info["codebase_version"] == "v3.0"
+    assert info["features"]["action"]["names"] == ["dx", "dy", "dz", "gripper"]
+    assert any(k.startswith("observation.images.") for k in info["features"])
+    assert (out / "data" / "stages.yaml").is_file()
+    runs = sorted((out / "runs").glob("*.json"))
+    assert len(runs) == len(cfg.runs())
+    record = json.loads(runs[0].read_text())
+    assert len(record["episodes"]["pick-place-v3"]["success"]) == cfg.eval.episodes
+    pruned = json.loads((out / "runs" / "full-r0.2-w40-s200-seed0.json").read_text())
+    ratios = RatioSchedule(warmup_steps=40, pruned_ratio=0.2).ratio(np.arange(200))
+    expected = {"1": int((ratios == 1.0).sum()), "0.2": int((ratios == 0.2).sum())}
+    assert pruned["train"]["ratio_steps"] == expected
+    assert pruned["train"]["distinct_frames"]["0.2"] <= 0.25 * pruned["train"]["frames_total"]
+    assert "Table 5" in output and "Table 3" in output
+    for name in ("table5", "table3", "retention_analysis"):
+        assert (out / "tables" / f"{name}.json").is_file()
+
+
+def test_finished_runs_are_not_redone(smoke_run, monkeypatch):
+    from frameskip.bench import runner
+
+    out, _ = smoke_run
+    cfg = get_config("smoke")
+    assert runner.plan(cfg, out).jobs == []
+    victim = out / "runs" / "full-r0.2-w40-s200-seed0.json"
+    data = json.loads(victim.read_text())
+    data["digest"] = "stale"
+    victim.write_text(json.dumps(data))
+    calls = []
+    monkeypatch.setattr(runner, "execute", lambda job: calls.append(job.spec.run_id) or {})
+    summary = runner.run_bench(cfg, out, workers=1)
+    assert calls == ["full-r0.2-w40-s200-seed0"]
+    assert summary["runs"]["reused"] == len(cfg.runs()) - 1
+
+
+def test_table_command(smoke_run, tmp_path):
+    from click.testing import CliRunner
+
+    from frameskip.bench.cli import bench
+
+    out, _ = smoke_run
+    res = CliRunner().invoke(
+        bench, ["table", "--config", "smoke", "--out", str(out), "--json-dir", str(tmp_path)]
+    )
+    assert res.exit_code == 0, res.output
+    table5 = json.loads((tmp_path / "table5.json").read_text())
+    rows = table5["tables"][0]["rows"]
+    assert [r["variant"] for r in rows] == list(get_config("smoke").variants)
+    assert table5["meta"]["vac_encoders"]
+
+
+def test_cli_import_is_cheap():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, frameskip.bench.cli; "
+        "print(any(m in sys.modules for m in ('torch', 'metaworld', 'lerobot')))"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert res.stdout.strip() == "False", res.stderr
+
+
+@pytest.mark.parametrize("name", ["default", "smoke"])
+def test_configs_build(name):
+    assert get_config(name).runs()
+
+
+def test_events_can_be_rederived(smoke_run, tmp_path):
+    import shutil
+
+    from frameskip.bench.collect import SIGNALS_FILE, Collection, refresh_events
+
+    out, _ = smoke_run
+    before = Collection.load(out / "data").episodes
+    assert refresh_events(out / "data").episodes == before  # from the stored signals
+    copy = tmp_path / "data"
+    copy.mkdir()
+    for name in ("collection.json", "stages.yaml"):
+        shutil.copy(out / "data" / name, copy / name)
+    assert not (copy / SIGNALS_FILE).exists()
+    assert refresh_events(copy).episodes == before  # by replaying the seeds
+    assert (copy / SIGNALS_FILE).is_file()
