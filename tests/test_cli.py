@@ -1,3 +1,4 @@
+import pytest
 from click.testing import CliRunner
 
 from frameskip.cli import main
@@ -5,7 +6,7 @@ from frameskip.cli import main
 
 def test_demo_prints_a_summary_per_ratio():
     result = CliRunner().invoke(
-        main, ["demo", "--synthetic", "--episodes", "6", "--ratios", "0.2,1.0"]
+        main, ["demo", "--source", "arrays", "--demos", "6", "--ratios", "0.2,1.0"]
     )
     assert result.exit_code == 0, result.output
     assert "6 synthetic trajectories" in result.output
@@ -15,11 +16,11 @@ def test_demo_prints_a_summary_per_ratio():
 
 
 def test_demo_rejects_bad_ratios_and_presets():
-    bad = CliRunner().invoke(main, ["demo", "--synthetic", "--ratios", "0.2,abc"])
+    bad = CliRunner().invoke(main, ["demo", "--source", "arrays", "--ratios", "0.2,abc"])
     assert bad.exit_code != 0 and "expected numbers" in bad.output
-    bad = CliRunner().invoke(main, ["demo", "--synthetic", "--ratios", "1.5"])
+    bad = CliRunner().invoke(main, ["demo", "--source", "arrays", "--ratios", "1.5"])
     assert bad.exit_code != 0 and "ratio must be in (0, 1]" in str(bad.exception) + bad.output
-    bad = CliRunner().invoke(main, ["demo", "--synthetic", "--preset", "nope"])
+    bad = CliRunner().invoke(main, ["demo", "--source", "arrays", "--preset", "nope"])
     assert bad.exit_code != 0 and "random" in bad.output
 
 
@@ -103,3 +104,15 @@ def test_score_bad_dataset(tmp_path):
     (tmp_path / "empty").mkdir()
     result = CliRunner().invoke(main, ["score", str(tmp_path / "empty")])
     assert result.exit_code == 1 and "expected one of" in result.output
+
+
+def test_demo_records_metaworld_scores_and_reports(tmp_path, hf_offline):
+    pytest.importorskip("metaworld")
+    out = tmp_path / "demo"
+    result = CliRunner().invoke(
+        main, ["demo", "--out", str(out), "--tasks", "pick-place-v3", "--demos", "2"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "2 successful demonstrations of pick-place-v3" in result.output
+    assert "VAC: pixels" in result.output and "failures: 0" in result.output
+    assert (out / "report" / "index.html").is_file()
