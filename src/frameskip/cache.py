@@ -253,7 +253,9 @@ class Cache:
             return int(g) if g.ndim == 0 else g.copy()
         frames = self._frames[ratio]
         ends = self._frame_offsets[ratio][pos + 1] - 1
-        hit = np.minimum(np.searchsorted(frames, g, side="left"), ends)
+        # Same dtype as the (memory-mapped) frames, or searchsorted converts them all.
+        query = g if frames.dtype == g.dtype else g.astype(frames.dtype)
+        hit = np.minimum(np.searchsorted(frames, query, side="left"), ends)
         out = np.asarray(frames[hit], dtype=np.int64)
         return int(out) if out.ndim == 0 else out
 

@@ -19,6 +19,7 @@ Episode boundaries come from the base through a small protocol, checked in this 
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -142,6 +143,7 @@ class FrameSkipDataset(torch.utils.data.Dataset):
             )
         self._cache_rows = self._match_cache(verify)
         self._kept: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._starts = self.layout.starts.tolist()  # for bisect on the per-item path
         self.check_ratios([self.default_ratio])
         if schedule is not None:
             self.check_ratios(schedule.ratios)
@@ -219,18 +221,34 @@ class FrameSkipDataset(torch.utils.data.Dataset):
 
     def remap_index(self, index, ratio: float):
         """Dataset position(s) actually loaded for ``index`` at ``ratio``; vectorised."""
+        if isinstance(index, (int, np.integer)):
+            return self._remap_one(int(index), self.resolve_ratio(ratio))[0]
         ratio = self.resolve_ratio(ratio)
         idx = np.asarray(index, dtype=np.int64)
         if np.any((idx < 0) | (idx >= self._length)):
             bad = int(np.ravel(idx)[np.argmax(np.ravel((idx < 0) | (idx >= self._length)))])
             raise IndexError(f"index {bad} is out of range for a dataset of {self._length} items")
         if ratio == 1.0:
-            return int(idx) if idx.ndim == 0 else idx
+            return idx
         episode = np.searchsorted(self.layout.starts, idx, side="right") - 1
         kept, ends = self._kept_positions(ratio)
-        slot = np.minimum(np.searchsorted(kept, idx, side="left"), ends[episode])
-        out = np.asarray(kept[slot], dtype=np.int64)
-        return int(out) if out.ndim == 0 else out
+        # Query in the array's own dtype: a mixed-dtype searchsorted converts the whole
+        # (memory-mapped) array on every call.
+        slot = np.minimum(np.searchsorted(kept, idx.astype(kept.dtype), side="left"), ends[episode])
+        return np.asarray(kept[slot], dtype=np.int64)
+
+    def _remap_one(self, index: int, ratio: float) -> tuple[int, int]:
+        """(loaded position, start of its episode) for one position: the per-item path
+        (binary searches with ``bisect``; no per-call array allocation)."""
+        if not 0 <= index < self._length:
+            raise IndexError(f"index {index} is out of range for a dataset of {self._length} items")
+        episode = bisect.bisect_right(self._starts, index) - 1
+        start = self._starts[episode]
+        if ratio == 1.0:
+            return index, start
+        kept, ends = self._kept_positions(ratio)
+        slot = min(bisect.bisect_left(kept, index), int(ends[episode]))
+        return int(kept[slot]), start
 
     # -- Dataset ------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -244,12 +262,11 @@ class FrameSkipDataset(torch.utils.data.Dataset):
         index = int(index)
         if index < 0:
             index += self._length  # as a list would, so IndexError matches the base
-        remapped = self.remap_index(index, ratio)
+        ratio = self.resolve_ratio(ratio)
+        remapped, start = self._remap_one(index, ratio)
         sample = self.base[remapped]
-        episode = int(np.searchsorted(self.layout.starts, index, side="right") - 1)
-        start = int(self.layout.starts[episode])
         meta = {
-            RATIO_KEY: self.resolve_ratio(ratio),
+            RATIO_KEY: ratio,
             TIMESTEP_KEY: index - start,
             REMAPPED_TIMESTEP_KEY: remapped - start,
             INDEX_KEY: index,
