@@ -19,6 +19,7 @@ Default gripper dims: action dims whose ``names`` entry in ``info.json`` contain
 
 from __future__ import annotations
 
+import abc
 import json
 import logging
 import re
@@ -330,16 +331,17 @@ class _LeRobotSource(TrajectorySource):
 
     # ---- hooks for subclasses
 
+    @abc.abstractmethod
     def _load_episode_meta(self) -> None:
         """Set ``_ids``, ``_lengths``, ``_from`` (sorted int64 arrays) and ``_tasks``."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def _file_groups(self, sel: np.ndarray) -> list[tuple[list[Path], np.ndarray, bool]]:
         """Split ``sel`` into ``(files, episode ids, files_hold_other_episodes)`` groups."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def _episode_file(self, ep: int) -> Path | None:
-        raise NotImplementedError
+        """The data file holding episode ``ep`` (None when unknown)."""
 
     _check_index_column = False
 

@@ -12,13 +12,15 @@
 
 from __future__ import annotations
 
+import abc
+
 import numpy as np
 
 ENCODERS = ("dinov2", "pixels", "column:NAME")
 DEFAULT_DINOV2 = "facebook/dinov2-small"
 
 
-class Encoder:
+class Encoder(abc.ABC):
     """Maps RGB frames (B, H, W, 3) uint8 to features (B, F) float32."""
 
     name: str
@@ -28,9 +30,9 @@ class Encoder:
         """Per-frame preprocessing (runs in the decoding threads): (B, ...) arrays."""
         return images
 
+    @abc.abstractmethod
     def encode_prepared(self, batch: np.ndarray) -> np.ndarray:
         """Features (B, F) float32 of a batch of :meth:`prepare` outputs."""
-        raise NotImplementedError  # pragma: no cover - abstract
 
     def encode(self, images: np.ndarray) -> np.ndarray:
         """Features (B, F) float32 of RGB frames (B, H, W, 3) uint8."""

@@ -8,6 +8,7 @@ LeRobot image columns (PNG/JPEG bytes in the parquet), and HDF5 image arrays
 
 from __future__ import annotations
 
+import abc
 import io
 import json
 from collections.abc import Sequence
@@ -25,13 +26,14 @@ class FrameError(Exception):
         self.reason = reason
 
 
-class FrameReader:
+class FrameReader(abc.ABC):
     """Reads RGB frames (S, H, W, 3) uint8 of one camera for given episode timesteps."""
 
     camera: str
 
+    @abc.abstractmethod
     def read(self, episode: int, frames: Sequence[int]) -> np.ndarray:
-        raise NotImplementedError  # pragma: no cover - abstract
+        """Frames of ``episode`` at timesteps ``frames``; FrameError when unreadable."""
 
 
 def open_frames(source, camera: str | None = None) -> FrameReader:
