@@ -92,8 +92,8 @@ def make_env(
         env = cls(**kwargs)
     task_kwargs = dict(ML1_ARGS_KWARGS.get(name, {"kwargs": {}})["kwargs"])
     task_kwargs.pop("task_id", None)
-    placeholder = np.zeros(env._random_reset_space.low.size)  # replaced at every reset
-    data = dict(task_kwargs, env_cls=cls, rand_vec=placeholder, partially_observable=False)
+    initial_rand_vec = np.zeros(env._random_reset_space.low.size)  # replaced at every reset
+    data = dict(task_kwargs, env_cls=cls, rand_vec=initial_rand_vec, partially_observable=False)
     env.set_task(Task(env_name=name, data=pickle.dumps(data)))
     env._freeze_rand_vec = False  # draw a variant at each reset ...
     env.seeded_rand_vec = True  # ... from env.np_random, which reset_variant seeds
