@@ -16,7 +16,7 @@ import statistics
 import time
 
 import frameskip
-from frameskip.synthetic import make_set
+from frameskip.testing import make_set
 
 RATIOS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 1.0)
 GRIPPER = 6

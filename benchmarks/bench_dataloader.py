@@ -363,7 +363,7 @@ def scaling_costs(tmp: Path, n_episodes: int, args) -> dict[str, float]:
     """``wrapper_costs`` on an in-memory cache of ``n_episodes`` synthetic episodes."""
     from frameskip import Cache
     from frameskip.sources.memory import MemorySource
-    from frameskip.synthetic import make_set
+    from frameskip.testing import make_set
     from frameskip.training import FrameSkipDataset
 
     data = make_set(n_episodes, min_len=100, max_len=300, seed=args.seed)
@@ -447,8 +447,8 @@ def main() -> None:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         from frameskip import Cache
-        from frameskip.demo_data import make_lerobot_demo_dataset, write_lerobot_v30_dataset
-        from frameskip.synthetic import make_set
+        from frameskip.testing import make_lerobot_demo_dataset, write_lerobot_v30_dataset
+        from frameskip.testing import make_set
         from frameskip.training import FrameSkipDataset
 
         datasets.disable_progress_bars()

@@ -107,7 +107,7 @@ def main() -> None:
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     import torch
 
-    from frameskip.demo_data import make_lerobot_demo_dataset
+    from frameskip.testing import make_lerobot_demo_dataset
 
     cfg = FrameSkipConfig()
     rows = []

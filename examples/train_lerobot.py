@@ -29,7 +29,7 @@ from lerobot.policies.factory import (  # noqa: E402
 )
 
 from frameskip import Cache  # noqa: E402
-from frameskip.demo_data import make_lerobot_demo_dataset  # noqa: E402
+from frameskip.testing import make_lerobot_demo_dataset  # noqa: E402
 from frameskip.training import FrameSkipBatchSampler, FrameSkipDataset, RatioSchedule  # noqa: E402
 
 METADATA = ("frameskip.ratio", "frameskip.timestep", "frameskip.remapped_timestep")

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from frameskip import Cache
-from frameskip.demo_data import make_pick_place_trajectories, write_robomimic_hdf5
+from frameskip.testing import make_pick_place_trajectories, write_robomimic_hdf5
 from frameskip.training import (
     EpisodeLayout,
     FrameSkipBatchSampler,

@@ -28,7 +28,7 @@ def hf_offline(tmp_path_factory):
 @pytest.fixture(scope="session")
 def pick_place():
     """The synthetic pick-and-place episodes every on-disk fixture is written from."""
-    from frameskip.demo_data import make_pick_place_trajectories
+    from frameskip.testing import make_pick_place_trajectories
 
     return make_pick_place_trajectories(N_EPISODES, SEED)
 
@@ -37,7 +37,7 @@ def pick_place():
 def lerobot_v30_real(tmp_path_factory, hf_offline):
     """A LeRobot v3.0 dataset made by the real ``lerobot`` package (with video)."""
     pytest.importorskip("lerobot")
-    from frameskip.demo_data import make_lerobot_demo_dataset
+    from frameskip.testing import make_lerobot_demo_dataset
 
     root = tmp_path_factory.mktemp("real") / "pick_place"
     return make_lerobot_demo_dataset(root, n_episodes=N_EPISODES, seed=SEED)
@@ -46,7 +46,7 @@ def lerobot_v30_real(tmp_path_factory, hf_offline):
 @pytest.fixture(scope="session")
 def lerobot_v30(tmp_path_factory, pick_place):
     """A LeRobot v3.0 layout written with pyarrow, 3 episodes per data file."""
-    from frameskip.demo_data import write_lerobot_v30_dataset
+    from frameskip.testing import write_lerobot_v30_dataset
 
     root = tmp_path_factory.mktemp("v30") / "ds"
     return write_lerobot_v30_dataset(root, pick_place, episodes_per_file=3)
@@ -55,7 +55,7 @@ def lerobot_v30(tmp_path_factory, pick_place):
 @pytest.fixture(scope="session")
 def lerobot_v21(tmp_path_factory, pick_place):
     """A LeRobot v2.1 layout (fixed-size list columns) written with pyarrow."""
-    from frameskip.demo_data import write_lerobot_v21_dataset
+    from frameskip.testing import write_lerobot_v21_dataset
 
     root = tmp_path_factory.mktemp("v21") / "ds"
     return write_lerobot_v21_dataset(root, pick_place)
@@ -64,7 +64,7 @@ def lerobot_v21(tmp_path_factory, pick_place):
 @pytest.fixture(scope="session")
 def robomimic_hdf5(tmp_path_factory, pick_place):
     """A robomimic-layout HDF5 file with demo ids 0..7."""
-    from frameskip.demo_data import write_robomimic_hdf5
+    from frameskip.testing import write_robomimic_hdf5
 
     return write_robomimic_hdf5(tmp_path_factory.mktemp("hdf5") / "demo.hdf5", pick_place)
 

@@ -3,7 +3,7 @@ import pytest
 
 import frameskip
 from frameskip import api
-from frameskip.synthetic import make_set
+from frameskip.testing import make_set
 
 
 def test_batch_result_layout():

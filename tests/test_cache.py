@@ -14,7 +14,7 @@ import frameskip
 from frameskip.annotations import make_annotations
 from frameskip.cache import Cache, CacheError, CacheMismatchError, default_cache_path
 from frameskip.sources import MemorySource, open_source
-from frameskip.synthetic import make_set
+from frameskip.testing import make_set
 
 RATIOS = (0.1, 0.2, 0.5)
 

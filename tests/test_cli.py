@@ -87,7 +87,7 @@ def test_annotate_then_score_with_gmm(lerobot_v30, tmp_path):
 
 
 def test_annotate_needs_gripper_dims(robomimic_hdf5, tmp_path, pick_place):
-    from frameskip.demo_data import write_lerobot_v30_dataset
+    from frameskip.testing import write_lerobot_v30_dataset
 
     root = write_lerobot_v30_dataset(
         tmp_path / "ds", pick_place, action_names=[f"a{i}" for i in range(7)]

@@ -61,7 +61,7 @@ def test_two_gloo_ranks_build_the_same_cache_as_one_process(lerobot_v30, tmp_pat
 
 
 def test_more_ranks_than_episodes(tmp_path, pick_place):
-    from frameskip.demo_data import write_lerobot_v30_dataset
+    from frameskip.testing import write_lerobot_v30_dataset
 
     root = write_lerobot_v30_dataset(tmp_path / "ds", pick_place[:1])
     run = torchrun(["score", str(root), "--out", str(tmp_path / "c")], nproc=2)

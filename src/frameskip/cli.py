@@ -129,7 +129,7 @@ def demo(source, out, tasks, demos, vac_spec, seed, ratios, preset_name, config_
             f"{', '.join(collection.tasks)})"
         )
     else:
-        from frameskip.demo_data import make_lerobot_demo_dataset
+        from frameskip.testing import make_lerobot_demo_dataset
 
         root = out / "pick-place"
         if not (root / "meta" / "info.json").exists():
@@ -170,7 +170,7 @@ def _quiet_native_output():
 
 def _synthetic_demo(n: int, seed: int, ratios: list[float], cfg) -> None:
     from frameskip.api import score_and_prune_batch
-    from frameskip.synthetic import make_set
+    from frameskip.testing import make_set
 
     data = make_set(n, seed=seed)
     start = time.perf_counter()

@@ -4,7 +4,7 @@ import importlib.util
 from pathlib import Path
 
 import frameskip
-from frameskip.synthetic import make_set
+from frameskip.testing import make_set
 
 BENCH = Path(__file__).parents[2] / "benchmarks" / "bench_core.py"
 

@@ -125,7 +125,7 @@ def test_common_episodes_missing_ratios_and_mismatches(lerobot_v30, pick_place, 
     with pytest.raises(ValueError, match="share no ratio"):
         compare_caches(only_full, only_full)
 
-    from frameskip.demo_data import make_pick_place_trajectories
+    from frameskip.testing import make_pick_place_trajectories
 
     other = Cache.build(
         [ep["actions"] for ep in make_pick_place_trajectories(8, seed=7)],

@@ -129,7 +129,7 @@ def test_a_dataset_without_camera_or_with_broken_frames_is_noted(
 
 
 def test_a_dataset_of_other_episodes_is_refused(real_full, robomimic_hdf5, tmp_path):
-    from frameskip.demo_data import make_pick_place_trajectories, write_lerobot_v30_dataset
+    from frameskip.testing import make_pick_place_trajectories, write_lerobot_v30_dataset
 
     other = write_lerobot_v30_dataset(tmp_path / "other", make_pick_place_trajectories(8, seed=5))
     with pytest.raises(ValueError, match="does not match the cache"):
@@ -219,7 +219,7 @@ def test_comparison_figure_marks_the_overall_overlap(real_full, real_avi):
 
 def test_thumbnails_from_an_hdf5_image_array(pick_place, tmp_path):
     from frameskip import Cache
-    from frameskip.demo_data import write_robomimic_hdf5
+    from frameskip.testing import write_robomimic_hdf5
 
     path = write_robomimic_hdf5(tmp_path / "img.hdf5", pick_place, image_size=32)
     cache = Cache.build(path, ratios=RATIOS, out=tmp_path / "c")

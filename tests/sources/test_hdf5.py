@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from frameskip.demo_data import write_robomimic_hdf5
+from frameskip.testing import write_robomimic_hdf5
 from frameskip.sources import HDF5Source, open_source
 
 h5py = pytest.importorskip("h5py", reason="needs the 'data' extra")

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from frameskip.demo_data import (
+from frameskip.testing import (
     CAMERA_KEY,
     write_lerobot_v21_dataset,
     write_lerobot_v30_dataset,

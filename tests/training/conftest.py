@@ -32,7 +32,7 @@ class ToyEpisodes(torch.utils.data.Dataset):
 @pytest.fixture(scope="session")
 def toy_cache(tmp_path_factory):
     from frameskip.sources import MemorySource
-    from frameskip.synthetic import make_set
+    from frameskip.testing import make_set
 
     data = make_set(6, min_len=30, max_len=60, seed=11)
     source = MemorySource([data.trajectory(i) for i in range(6)], gripper_dims=[6])

@@ -84,7 +84,7 @@ def test_v21_per_episode_h264_videos(tmp_path, lerobot_v21):
 
 
 def test_hdf5_image_arrays(tmp_path, pick_place):
-    from frameskip.demo_data import write_robomimic_hdf5
+    from frameskip.testing import write_robomimic_hdf5
 
     path = write_robomimic_hdf5(tmp_path / "img.hdf5", pick_place[:2], image_size=24)
     source = open_source(path)

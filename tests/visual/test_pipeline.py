@@ -91,7 +91,7 @@ def test_failures_are_recorded_or_raise_in_strict_mode(
 
 
 def test_precomputed_embedding_column(tmp_path, pick_place):
-    from frameskip.demo_data import write_lerobot_v30_dataset
+    from frameskip.testing import write_lerobot_v30_dataset
 
     root = write_lerobot_v30_dataset(tmp_path / "ds", pick_place[:3])
     # observation.state stands in for a stored per-frame embedding column.
@@ -101,7 +101,7 @@ def test_precomputed_embedding_column(tmp_path, pick_place):
 
 
 def test_several_cameras_are_averaged(tmp_path, pick_place):
-    from frameskip.demo_data import write_robomimic_hdf5
+    from frameskip.testing import write_robomimic_hdf5
 
     path = write_robomimic_hdf5(tmp_path / "img.hdf5", pick_place[:2], image_size=24)
     src = open_source(path)

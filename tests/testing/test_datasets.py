@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from frameskip.demo_data import (
+from frameskip.testing import (
     ACTION_NAMES,
     CAMERA_KEY,
     PHASES,

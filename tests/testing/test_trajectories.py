@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from frameskip.synthetic import make_set, make_trajectory
+from frameskip.testing import make_set, make_trajectory
 
 
 def test_make_set_shapes_and_events():

@@ -1,0 +1,44 @@
+"""Synthetic trajectories and writers of real on-disk dataset layouts, for tests, demos and
+benchmarks. Not part of the method: nothing in ``frameskip`` outside this package imports it,
+except the ``frameskip demo`` command.
+
+* :mod:`frameskip.testing.trajectories` — numpy-only synthetic pick-and-place trajectories.
+* :mod:`frameskip.testing.datasets` — LeRobot v3.0 / v2.1 and robomimic HDF5 writers, and a
+  LeRobot dataset with a camera made by the real ``lerobot`` package.
+"""
+
+from frameskip.testing.datasets import (
+    ACTION_NAMES,
+    ACTION_SCALE,
+    CAMERA_KEY,
+    PHASES,
+    ROTATION_SCALE,
+    STATE_NAMES,
+    TASKS,
+    make_lerobot_demo_dataset,
+    make_pick_place_trajectories,
+    render_top_down,
+    write_lerobot_v21_dataset,
+    write_lerobot_v30_dataset,
+    write_robomimic_hdf5,
+)
+from frameskip.testing.trajectories import SyntheticSet, make_set, make_trajectory
+
+__all__ = [
+    "ACTION_NAMES",
+    "ACTION_SCALE",
+    "CAMERA_KEY",
+    "PHASES",
+    "ROTATION_SCALE",
+    "STATE_NAMES",
+    "TASKS",
+    "SyntheticSet",
+    "make_lerobot_demo_dataset",
+    "make_pick_place_trajectories",
+    "make_set",
+    "make_trajectory",
+    "render_top_down",
+    "write_lerobot_v21_dataset",
+    "write_lerobot_v30_dataset",
+    "write_robomimic_hdf5",
+]
