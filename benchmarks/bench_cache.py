@@ -26,8 +26,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from frameskip.cache import Cache
-from frameskip.testing import write_lerobot_v30_dataset
-from frameskip.testing import make_set
+from frameskip.testing import make_set, write_lerobot_v30_dataset
 
 RATIOS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 1.0)
 
@@ -47,7 +46,7 @@ def anonymous_kib() -> int:
 def _worker(path: str, copy: bool, queue) -> None:
     before = anonymous_kib()
     cache = Cache.load(path)
-    arrays = [*cache.all_scores().values(), *(cache._frames[r] for r in cache.ratios)]
+    arrays = [*cache.all_scores().values(), *(cache.retained_global(r)[0] for r in cache.ratios)]
     if copy:
         arrays = [np.array(a) for a in arrays]
     checksum = sum(float(np.asarray(a[::512], dtype=np.float64).sum()) for a in arrays)

@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -116,3 +117,25 @@ def test_demo_records_metaworld_scores_and_reports(tmp_path, hf_offline):
     assert "2 successful demonstrations of pick-place-v3" in result.output
     assert "VAC: pixels" in result.output and "failures: 0" in result.output
     assert (out / "report" / "index.html").is_file()
+
+
+def test_verify_command_passes_a_good_cache_and_names_a_broken_file(tmp_path, pick_place):
+    from frameskip.cache import Cache
+    from frameskip.cache.format import read_pointer
+    from frameskip.sources import MemorySource
+
+    source = MemorySource([e["actions"] for e in pick_place], gripper_dims=[6])
+    Cache.build(source, ratios=[0.2], out=tmp_path / "c")
+    for level in ("full", "structure", "headers"):
+        ok = CliRunner().invoke(main, ["verify", str(tmp_path / "c"), "--level", level])
+        assert ok.exit_code == 0, ok.output
+        assert f"verified ({level})" in ok.output
+    file = tmp_path / "c" / read_pointer(tmp_path / "c") / "scores" / "avi.npy"
+    np.save(file, np.load(file)[::-1].copy())  # same size, same range: only the checksum
+    bad = CliRunner().invoke(main, ["verify", str(tmp_path / "c")])
+    assert bad.exit_code == 1 and "scores/avi.npy fails its checksum" in bad.output
+    assert "Traceback" not in bad.output
+    assert (
+        CliRunner().invoke(main, ["verify", str(tmp_path / "c"), "--level", "headers"]).exit_code
+        == 0
+    )

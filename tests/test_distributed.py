@@ -69,3 +69,36 @@ def test_more_ranks_than_episodes(tmp_path, pick_place):
     assert cache_digest(Cache.load(tmp_path / "c")) == cache_digest(
         Cache.build(root, out=tmp_path / "s")
     )
+
+
+VOLATILE = ("created", "build_id", "timings")
+
+
+def comparable(manifest: dict) -> dict:
+    """A manifest without what legitimately differs between two builds (times, ids)."""
+    out = {k: v for k, v in manifest.items() if k not in VOLATILE}
+    out["vac"] = {k: v for k, v in manifest["vac"].items() if k != "seconds"}
+    return out
+
+
+@pytest.mark.parametrize("damaged", [False, True])
+def test_distributed_vac_build_keeps_the_vac_record(
+    damaged, lerobot_v30_real, copy_dataset, tmp_path
+):
+    root = copy_dataset(lerobot_v30_real)
+    if damaged:
+        video = next((root / "videos").rglob("*.mp4"))
+        video.write_bytes(video.read_bytes()[: video.stat().st_size // 2])  # truncated
+    single = Cache.build(root, vac="pixels", ratios=[0.2], out=tmp_path / "single")
+    assert bool(single.failures) == damaged
+    assert single.manifest["vac"]["encoder"] == "pixels"
+    run = torchrun(
+        ["score", str(root), "--vac", "pixels", "--ratios", "0.2", "--out", str(tmp_path / "multi")]
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+    multi = Cache.load(tmp_path / "multi")
+    assert comparable(multi.manifest) == comparable(single.manifest)
+    encoded = multi.manifest["vac"]["frames_encoded"]
+    assert encoded == single.manifest["vac"]["frames_encoded"] and (encoded > 0) != damaged
+    assert cache_digest(multi) == cache_digest(single)
+    assert f"failures: {len(single.failures)}" in run.stdout and "VAC: off" not in run.stdout

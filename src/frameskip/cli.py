@@ -396,6 +396,34 @@ def info(cache_dir):
 
 
 @main.command()
+@click.argument("cache_dir", metavar="CACHE", type=click.Path(exists=True, file_okay=False))
+@click.option(
+    "--level",
+    type=click.Choice(["full", "structure", "headers"]),
+    default="full",
+    show_default=True,
+    help="full: structure + every array's checksum; structure: all invariants, no "
+    "checksums; headers: manifest, file sizes, dtypes, shapes, episode tables.",
+)
+def verify(cache_dir, level):
+    """Check a cache: its manifest schema, every array's layout and invariants, and (full)
+    every array's checksum. Exits 1 naming the file and what is broken."""
+    from frameskip.cache import Cache
+
+    start = time.perf_counter()
+    cache = Cache.load(cache_dir, verify=level)
+    elapsed = time.perf_counter() - start
+    files = cache.manifest["files"]
+    size = sum(entry["bytes"] for entry in files.values())
+    console.print(
+        f"ok: {cache.path} ({cache.generation}): {len(files)} arrays, {size / 2**20:.1f} MiB, "
+        f"{cache.num_episodes} episodes, {cache.num_frames:,} frames, ratios {cache.ratios}; "
+        f"verified ({level}) in {elapsed:.3f} s",
+        soft_wrap=True,
+    )
+
+
+@main.command()
 @click.argument("dataset", type=click.Path(exists=True))
 @click.option("--fraction", default=0.05, show_default=True, help="Share of episodes to annotate.")
 @click.option("--seed", default=0, show_default=True)

@@ -15,22 +15,20 @@ import logging
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from frameskip.cache import (
-    SCORE_FIELDS,
-    Cache,
+from frameskip.cache.build import (
+    BuildRequest,
     ScoringInputs,
-    _locked,
-    default_cache_path,
     find_matching,
+    remove_debris,
     vac_key,
-    vac_settings,
+    write_from_scores,
 )
-from frameskip.config import resolve_config
-from frameskip.prune import check_ratio
+from frameskip.cache.format import SCORE_FIELDS
+from frameskip.cache.store import BuildTimings, Cache
+from frameskip.fileio import locked
 from frameskip.scoring import FrameScores, score_batch
 from frameskip.segments import Segments
 
@@ -83,80 +81,130 @@ def shard_bounds(lengths: np.ndarray, world_size: int) -> np.ndarray:
 
 
 def build_cache(source, *, group: Group, **kwargs) -> Cache:
-    """:meth:`frameskip.Cache.build` across the ranks of ``group``; same arguments.
+    """:func:`frameskip.cache.build_cache` across the ranks of ``group``; same arguments.
 
-    Every rank returns the same cache; a digest mismatch raises RuntimeError.
+    Every rank returns the same cache, whose manifest equals a single-process build's
+    (VAC encoder, failures, frames encoded); a digest mismatch raises RuntimeError.
     """
     import torch
     import torch.distributed as dist
 
-    from frameskip.sources import open_source
-
-    source = open_source(source)
-    cfg = resolve_config(kwargs.get("config"))
-    ratios = sorted({check_ratio(r) for r in kwargs.get("ratios", (0.2,))} | {1.0})
-    vac = vac_settings(kwargs.get("vac"))
-    out = kwargs.get("out")
-    path = Path(out) if out is not None else default_cache_path(source, cfg, vac)
-    table = source.read_actions()
-    details = source.fingerprint_details(table)
+    req = BuildRequest.resolve(
+        source,
+        config=kwargs.get("config"),
+        ratios=kwargs.get("ratios", (0.2,)),
+        vac=kwargs.get("vac"),
+        out=kwargs.get("out"),
+    )
+    table = req.table
 
     # Rank 0 decides whether a matching cache already exists; everyone follows.
     reuse = torch.zeros(1, dtype=torch.int64)
     if group.rank == 0 and not kwargs.get("force"):
-        with _locked(path):
-            reuse[0] = int(find_matching(path, cfg, details, ratios, vac_key(vac)) is not None)
+        with locked(req.path):
+            remove_debris(req.path)
+            found = find_matching(req.path, req.config, req.details, req.ratios, vac_key(req.vac))
+            reuse[0] = int(found is not None)
     dist.broadcast(reuse, src=0, group=group.pg)
 
     if not reuse.item():
         inputs = ScoringInputs.prepare(
-            source, cfg, table, kwargs.get("annotations"), kwargs.get("gripper_dims")
+            req.source, req.config, table, kwargs.get("annotations"), kwargs.get("gripper_dims")
         )
         bounds = shard_bounds(table.lengths, group.world_size)
-        offsets = table.offsets
         lo, hi = int(bounds[group.rank]), int(bounds[group.rank + 1])
-        vac_part = None
-        if vac is not None:  # each rank decodes and encodes the frames of its own share
-            from frameskip.visual.frames import FrameError
-            from frameskip.visual.pipeline import compute_vac
-
-            error = None
-            try:
-                vac_part = compute_vac(
-                    source, table, vac, cfg, action_scale=inputs.action_scale, lo=lo, hi=hi
-                )
-            except (ValueError, FrameError) as err:  # e.g. strict mode: stop every rank
-                error = str(err)
-            failed = torch.tensor([int(error is not None)])
-            dist.all_reduce(failed, op=dist.ReduceOp.MAX, group=group.pg)
-            if failed.item():
-                raise ValueError(error or "VAC failed on another rank (see its log)")
+        vac_part = _vac_share(req, inputs, lo, hi, group) if req.vac is not None else None
         local = _score_share(table, inputs, lo, hi, None if vac_part is None else vac_part.vac)
-        # Shares have known sizes on every rank: pad to the largest and gather on rank 0.
-        sizes = offsets[bounds[1:]] - offsets[bounds[:-1]]
-        width = max(int(sizes.max()), 1)
-        mine = torch.zeros((len(SCORE_FIELDS), width), dtype=torch.float64)
-        mine[:, : local.shape[1]] = torch.from_numpy(local)
-        gathered = (
-            [torch.zeros_like(mine) for _ in range(group.world_size)] if group.rank == 0 else None
-        )
-        dist.gather(mine, gathered, dst=0, group=group.pg)
-        shares = [None] * group.world_size if group.rank == 0 else None
-        if vac is not None:
-            summary = {k: getattr(vac_part, k) for k in ("failures", "frames_encoded", "seconds")}
-            dist.gather_object(summary, shares, dst=0, group=group.pg)
+        merged = _gather_rows(local, table, bounds, group)
+        shares = _gather_vac(vac_part, group) if req.vac is not None else None
         if group.rank == 0:
-            merged = np.concatenate(
-                [g[:, : int(n)].numpy() for g, n in zip(gathered, sizes)], axis=1
-            )
             scores = _scores_from_rows(merged, table)
-            Cache.build(
-                source, **{**kwargs, "out": path, "force": True}, table=table, scores=scores
-            )
+            with locked(req.path):
+                write_from_scores(req, inputs, scores, merge_vac_shares(shares), BuildTimings())
     dist.barrier(group=group.pg)
-    cache = Cache.load(path)
+    cache = Cache.load(req.path)
     _check_identical(cache, group)
     return cache
+
+
+def _vac_share(req: BuildRequest, inputs: ScoringInputs, lo: int, hi: int, group: Group):
+    """This rank decodes and encodes the frames of episodes [lo, hi); a failure on any rank
+    (e.g. strict mode) stops every rank with its message."""
+    import torch
+    import torch.distributed as dist
+
+    from frameskip.visual.frames import FrameError
+    from frameskip.visual.pipeline import compute_vac
+
+    error, part = None, None
+    try:
+        part = compute_vac(
+            req.source,
+            req.table,
+            req.vac,
+            req.config,
+            action_scale=inputs.action_scale,
+            lo=lo,
+            hi=hi,
+        )
+    except (ValueError, FrameError) as err:
+        error = str(err)
+    failed = torch.tensor([int(error is not None)])
+    dist.all_reduce(failed, op=dist.ReduceOp.MAX, group=group.pg)
+    if failed.item():
+        raise ValueError(error or "VAC failed on another rank (see its log)")
+    return part
+
+
+def _gather_rows(local: np.ndarray, table, bounds: np.ndarray, group: Group):
+    """Gather every rank's (fields, frames) score rows on rank 0, in episode order."""
+    import torch
+    import torch.distributed as dist
+
+    offsets = table.offsets
+    sizes = offsets[bounds[1:]] - offsets[bounds[:-1]]
+    width = max(int(sizes.max()), 1)  # shares have known sizes: pad to the largest
+    mine = torch.zeros((len(SCORE_FIELDS), width), dtype=torch.float64)
+    mine[:, : local.shape[1]] = torch.from_numpy(local)
+    gathered = (
+        [torch.zeros_like(mine) for _ in range(group.world_size)] if group.rank == 0 else None
+    )
+    dist.gather(mine, gathered, dst=0, group=group.pg)
+    if group.rank != 0:
+        return None
+    return np.concatenate([g[:, : int(n)].numpy() for g, n in zip(gathered, sizes)], axis=1)
+
+
+def _gather_vac(part, group: Group) -> list[dict] | None:
+    """Every rank's VAC record (encoder, failures, frames encoded, seconds) on rank 0."""
+    import torch.distributed as dist
+
+    summary = {k: getattr(part, k) for k in ("encoder", "failures", "frames_encoded", "seconds")}
+    shares = [None] * group.world_size if group.rank == 0 else None
+    dist.gather_object(summary, shares, dst=0, group=group.pg)
+    return shares
+
+
+def merge_vac_shares(shares: list[dict] | None):
+    """One VAC record from the ranks' shares, as a single process would have written it:
+    failures in episode order, frames encoded and seconds summed, the encoder of the first
+    rank that encoded anything."""
+    if shares is None:
+        return None
+    from frameskip.visual.pipeline import VACResult
+
+    seconds: dict = {}
+    for share in shares:
+        for key, value in share["seconds"].items():
+            seconds[key] = seconds.get(key, 0.0) + value
+    encoder = next((s["encoder"] for s in shares if s["encoder"]), {})
+    return VACResult(
+        vac=np.zeros(0),
+        failures=[f for s in shares for f in s["failures"]],
+        encoder=dict(encoder),
+        frames_encoded=sum(s["frames_encoded"] for s in shares),
+        seconds=seconds,
+    )
 
 
 def _score_share(table, inputs: ScoringInputs, lo: int, hi: int, vac=None) -> np.ndarray:

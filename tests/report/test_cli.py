@@ -37,7 +37,7 @@ def test_inspect_ratios_and_errors(real_full, memory_cache, tmp_path):
     bad = run(inspect_command, [real_full.path, "-e", 0, "--ratios", "0,2", "--out", out])
     assert bad.exit_code == 2 and "(0, 1]" in bad.output
     not_a_cache = run(inspect_command, [tmp_path, "-e", 0, "--out", out])
-    assert not_a_cache.exit_code == 1 and "manifest.json" in not_a_cache.output
+    assert not_a_cache.exit_code == 1 and "CURRENT is missing" in not_a_cache.output
 
 
 def test_report_command(real_full, tmp_path):
@@ -68,3 +68,23 @@ def test_compare_command(real_full, real_avi, tmp_path):
     assert plot.is_file() and Image.open(plot).size[0] > 100
     only = run(compare_command, [real_full.path, real_avi.path, "--ratios", "0.3"])
     assert only.exit_code == 0 and "0.3" in only.output
+
+
+def test_inspect_warns_when_the_dataset_changed_since_the_build(
+    robomimic_hdf5, copy_dataset, tmp_path
+):
+    import h5py
+
+    from frameskip import Cache
+
+    path = copy_dataset(robomimic_hdf5)
+    cache = Cache.build(path, ratios=[0.2], out=tmp_path / "c")
+    out = tmp_path / "a.png"
+    clean = run(inspect_command, [cache.path, "-e", 0, "--dataset", path, "--out", out])
+    assert clean.exit_code == 0 and "no longer matches" not in clean.output
+    with h5py.File(path, "r+") as f:
+        demo = sorted(f["data"])[0]
+        f["data"][demo]["actions"][3, 0] += 0.25
+    changed = run(inspect_command, [cache.path, "-e", 0, "--dataset", path, "--out", out])
+    assert changed.exit_code == 0, changed.output
+    assert "warning: the dataset" in changed.output and "action values differ" in changed.output

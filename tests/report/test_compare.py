@@ -68,7 +68,9 @@ def test_full_and_avi_partly_agree_and_the_numbers_match_per_episode_sets(real_f
 def _cache_with_importance(source, out, key):
     """A cache of ``source`` whose importance is ``key(T)`` per episode (preset avi: no forced
     keeps), so the selection is exactly the top frames of that ranking."""
-    from frameskip import Cache
+    from frameskip.cache.build import BuildRequest, ScoringInputs, write_from_scores
+    from frameskip.cache.store import BuildTimings
+    from frameskip.fileio import locked
     from frameskip.sources import open_source
 
     source = open_source(source)
@@ -86,7 +88,10 @@ def _cache_with_importance(source, out, key):
         gripper=zeros,
         transitions=np.zeros(segments.n_frames, dtype=bool),
     )
-    return Cache.build(source, config="avi", ratios=[0.2, 0.4], out=out, table=table, scores=scores)
+    req = BuildRequest.resolve(source, config="avi", ratios=[0.2, 0.4], out=out)
+    inputs = ScoringInputs.prepare(req.source, req.config, req.table)
+    with locked(req.path):  # the build's own write path, with these scores
+        return write_from_scores(req, inputs, scores, None, BuildTimings())
 
 
 def test_caches_with_disjoint_selections_agree_zero(lerobot_v30, tmp_path):

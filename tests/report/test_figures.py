@@ -155,7 +155,8 @@ def test_a_ratio_the_cache_lacks_is_pruned_from_its_scores(real_full, tmp_path):
     cache = Cache.load(real_full.path)
     view = figures.episode_view(cache, 3, [0.3])
     assert list(view.retained) == [0.3]
-    np.testing.assert_array_equal(view.retained[0.3], cache.retained(3, 0.3))
+    np.testing.assert_array_equal(view.retained[0.3], cache.with_ratios([0.3]).retained(3, 0.3))
+    assert 0.3 not in cache.ratios  # the cache handed in is not changed
     assert 0.3 not in Cache.load(real_full.path).ratios  # nothing was written
 
 

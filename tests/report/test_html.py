@@ -114,11 +114,12 @@ def test_without_the_dataset_tasks_are_unknown_and_failures_are_listed(memory_ca
 
     copy = tmp_path / "cache"
     shutil.copytree(memory_cache.path, copy)
-    manifest = json.loads((copy / "manifest.json").read_text())
+    file = copy / memory_cache.generation / "manifest.json"
+    manifest = json.loads(file.read_text())
     manifest["failures"] = [
         {"episode": 2, "camera": "observation.images.front", "reason": "video <missing>"}
     ]
-    (copy / "manifest.json").write_text(json.dumps(manifest))
+    file.write_text(json.dumps(manifest))
     result = build_report(Cache.load(copy), tmp_path / "site", episodes=2, dpi=50)
     text = " ".join(result.index.read_text(encoding="utf-8").split())
     assert "Tasks unknown" in text

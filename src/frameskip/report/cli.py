@@ -137,7 +137,17 @@ def inspect_command(
         console.print(
             "no dataset available: drawn without thumbnails (pass --dataset ROOT)", soft_wrap=True
         )
+    _warn_mismatch(link)
     console.print(f"episode {episode} -> {out}", soft_wrap=True)
+
+
+def _warn_mismatch(link) -> None:
+    if link is not None and link.mismatches:
+        console.print(
+            f"warning: the dataset {link.root} no longer matches the cache "
+            f"({'; '.join(link.mismatches)}); rebuild it with `frameskip score --force`",
+            soft_wrap=True,
+        )
 
 
 @click.command("report")
@@ -186,6 +196,12 @@ def report_command(cache_dir, out, dataset, n_episodes, seed, ratios, camera, ma
             max_thumbnails=max_thumbnails,
             dpi=dpi,
             progress=progress,
+        )
+    if result.dataset_mismatches:
+        console.print(
+            f"warning: the dataset no longer matches the cache "
+            f"({'; '.join(result.dataset_mismatches)}); rebuild it with `frameskip score --force`",
+            soft_wrap=True,
         )
     console.print(
         f"report: {result.index} ({len(result.episode_pages)} of {cache.episodes.size} "

@@ -31,6 +31,14 @@ def jaccard(a, b) -> float:
     return float(np.intersect1d(a, b, assume_unique=True).size / union)
 
 
+def _with_missing(cache, ratios):
+    """``cache`` with ``ratios`` pruned in memory from its stored scores where missing."""
+    missing = [r for r in ratios if r not in cache.ratios]
+    if missing:
+        logger.info("%s: pruning ratios %s from the stored scores", cache.path, missing)
+    return cache.with_ratios(missing)
+
+
 def per_episode_overlap(
     indices_a: np.ndarray,
     offsets_a: np.ndarray,
@@ -212,11 +220,7 @@ def compare_caches(cache_a, cache_b, ratios: Sequence[float] | None = None) -> C
                 " pass the ratios to compare"
             )
     ratios = sorted({float(r) for r in ratios})
-    for cache in (cache_a, cache_b):
-        missing = [r for r in ratios if r not in cache.ratios]
-        if missing:
-            logger.info("%s: pruning ratios %s from the stored scores", cache.path, missing)
-            cache.with_ratios(missing)
+    cache_a, cache_b = (_with_missing(c, ratios) for c in (cache_a, cache_b))
     agreements = {}
     for ratio in ratios:
         ia, oa = _select(cache_a.view(ratio), pos_a)

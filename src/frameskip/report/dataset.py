@@ -22,7 +22,9 @@ class DatasetLink:
     """A cache's dataset, opened for metadata, actions and frames.
 
     Raises ValueError when the dataset's episode lengths disagree with the cache's for an
-    episode both hold (the cache was built for other data).
+    episode both hold (the cache was built for other data). When only the content differs
+    (the dataset's fingerprint changed since the build) it warns, and ``mismatches`` says
+    what differs: the timelines stay the cache's, the thumbnails come from the dataset.
     """
 
     def __init__(self, cache, root: str | Path) -> None:
@@ -44,6 +46,21 @@ class DatasetLink:
                     f"{episode} has {info.length} frames there and {lengths[episode]} in the cache"
                 )
         self._readers: dict[str | None, object] = {}
+        self.mismatches = self._fingerprint_mismatches()
+        if self.mismatches:
+            logger.warning(
+                "the dataset %s no longer matches the cache %s (%s): the figures show the "
+                "cache's scores beside the dataset's current frames",
+                self.root,
+                cache.path,
+                "; ".join(self.mismatches),
+            )
+
+    def _fingerprint_mismatches(self) -> list[str]:
+        """What differs between the dataset now and the one the cache was built from."""
+        from frameskip.cache.store import mismatches
+
+        return mismatches(self.cache.manifest, details=self.source.fingerprint_details())
 
     @property
     def camera_keys(self) -> tuple[str, ...]:

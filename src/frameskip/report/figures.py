@@ -124,7 +124,7 @@ def episode_view(
     missing = [r for r in chosen if r not in cache.ratios]
     if missing:
         logger.info("pruning ratios %s from the stored scores (not cached)", missing)
-        cache.with_ratios(missing)
+        cache = cache.with_ratios(missing)
     scores = cache.scores(episode)
     pos = cache.position(episode)
     return EpisodeView(

@@ -16,7 +16,7 @@ import json
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +36,8 @@ class ReportResult:
     episode_pages: dict[int, Path]
     sampled: np.ndarray
     seconds: float
+    dataset_mismatches: list[str] = field(default_factory=list)
+    """What differs between the dataset now and the one the cache was built from."""
 
 
 def _environment():
@@ -103,7 +105,7 @@ def build_report(
     ratios = sorted({float(r) for r in ratios}) if ratios else stats.default_ratios(cache)
     missing = [r for r in ratios if r not in cache.ratios]
     if missing:
-        cache.with_ratios(missing)
+        cache = cache.with_ratios(missing)
     link = open_dataset(cache, dataset)
     tasks = link.tasks() if link is not None else None
     manifest = cache.manifest
@@ -253,7 +255,13 @@ def build_report(
     logger.info(
         "report of %s: %d episode pages in %.1fs -> %s", cache.path, len(pages), seconds, index
     )
-    return ReportResult(index=index, episode_pages=pages, sampled=sampled, seconds=seconds)
+    return ReportResult(
+        index=index,
+        episode_pages=pages,
+        sampled=sampled,
+        seconds=seconds,
+        dataset_mismatches=[] if link is None else list(link.mismatches),
+    )
 
 
 def _facts(manifest: dict, link) -> list[tuple[str, str]]:

@@ -195,7 +195,7 @@ class FrameSkipDataset(torch.utils.data.Dataset):
         if ratio not in self._kept:
             self._require_cached(ratio)
             cache, layout, rows = self.cache, self.layout, self._cache_rows
-            frames, offsets = cache._frames[ratio], cache._frame_offsets[ratio]
+            frames, offsets = cache.retained_global(ratio)
             same_space = (
                 rows.size == cache.episodes.size
                 and np.array_equal(rows, np.arange(rows.size))

@@ -14,19 +14,8 @@ import frameskip
 from frameskip.annotations import make_annotations
 from frameskip.cache import Cache, CacheError, CacheMismatchError, default_cache_path
 from frameskip.sources import MemorySource, open_source
-from frameskip.testing import make_set
 
 RATIOS = (0.1, 0.2, 0.5)
-
-
-@pytest.fixture
-def memory_source():
-    data = make_set(12, min_len=40, max_len=120, seed=3)
-    return MemorySource(
-        [data.trajectory(i) for i in range(12)],
-        episode_indices=list(range(100, 112)),
-        gripper_dims=[6],
-    )
 
 
 def cross_check(cache: Cache, source, ratios, config=None):
@@ -66,8 +55,9 @@ def test_build_on_real_layouts_matches_core_api(fixture, request, tmp_path):
 
 def test_manifest_contents(memory_source, tmp_path):
     cache = Cache.build(memory_source, ratios=RATIOS, out=tmp_path / "c")
-    m = json.loads((tmp_path / "c" / "manifest.json").read_text())
-    assert m["format"] == "frameskip-cache/1" and m["complete"]
+    m = json.loads((cache.generation_path / "manifest.json").read_text())
+    assert m == cache.manifest
+    assert m["format"] == "frameskip-cache/2" and m["complete"]
     assert m["config_hash"] == frameskip.FrameSkipConfig().hash()
     assert m["library_version"] == frameskip.__version__
     assert m["ratios"] == [0.1, 0.2, 0.5, 1.0]
@@ -86,7 +76,7 @@ def test_load_is_memory_mapped(memory_source, tmp_path):
     Cache.build(memory_source, out=tmp_path / "c")
     cache = Cache.load(tmp_path / "c")
     assert isinstance(cache.all_scores()["combined"], np.memmap)
-    assert isinstance(cache._frames[0.2], np.memmap)
+    assert isinstance(cache.retained_global(0.2)[0], np.memmap)
 
 
 def test_remap_global_vectorised_and_scalar(memory_source, tmp_path):
@@ -99,11 +89,9 @@ def test_remap_global_vectorised_and_scalar(memory_source, tmp_path):
             t = np.arange(cache.lengths[i])
             expect = lo + frameskip.remap(cache.retained(int(ep), r), t)
             np.testing.assert_array_equal(mapped[lo : lo + len(t)], expect)
-    assert (
-        cache.remap_global(int(cache.global_from[3]) + 2, 0.2)
-        == int(mapped[int(cache.global_from[3]) + 2])
-        or True
-    )
+    mapped = cache.remap_global(g, 0.2)
+    g3 = int(cache.global_from[3]) + 2
+    assert cache.remap_global(g3, 0.2) == int(mapped[g3])
     assert isinstance(cache.remap_global(5, 0.2), int)
     with pytest.raises(IndexError, match="global index .* not in any episode"):
         cache.remap_global(cache.num_frames, 0.2)
@@ -238,11 +226,11 @@ def test_empty_dataset_and_corrupt_or_missing_cache(tmp_path, memory_source):
     with pytest.raises(CacheError, match="no cache at"):
         Cache.load(tmp_path / "nothing")
     (tmp_path / "half").mkdir()
-    with pytest.raises(CacheError, match="incomplete: manifest.json is missing"):
+    with pytest.raises(CacheError, match="not a complete FrameSkip cache: CURRENT is missing"):
         Cache.load(tmp_path / "half")
-    Cache.build(memory_source, out=tmp_path / "c")
-    (tmp_path / "c" / "scores" / "combined.npy").write_bytes(b"garbage")
-    with pytest.raises(CacheError, match="corrupt: cannot read combined.npy"):
+    cache = Cache.build(memory_source, out=tmp_path / "c")
+    (cache.generation_path / "scores" / "combined.npy").write_bytes(b"garbage")
+    with pytest.raises(CacheError, match=r"corrupt: gen-\w+/scores/combined.npy has 7 bytes"):
         Cache.load(tmp_path / "c")
     rebuilt = Cache.build(memory_source, out=tmp_path / "c")  # an unreadable cache is rebuilt
     assert rebuilt.scores(100).combined.size == memory_source.episodes()[0].length
@@ -272,14 +260,14 @@ def test_kill_during_build_leaves_nothing_loadable_and_next_run_completes(tmp_pa
     script = textwrap.dedent(
         f"""
         import time, pathlib
-        import frameskip.cache as cache_mod
-        real_save = cache_mod._save
+        import frameskip.cache.build as build
+        real_save = build.save_npy
         def slow_save(path, array):
             real_save(path, array)
             pathlib.Path({str(marker)!r}).touch()
             time.sleep(60)
-        cache_mod._save = slow_save
-        cache_mod.Cache.build({str(lerobot_v30)!r}, out={str(tmp_path / "c")!r})
+        build.save_npy = slow_save
+        build.build_cache({str(lerobot_v30)!r}, out={str(tmp_path / "c")!r})
         """
     )
     proc = subprocess.Popen([sys.executable, "-c", script])
@@ -289,9 +277,10 @@ def test_kill_during_build_leaves_nothing_loadable_and_next_run_completes(tmp_pa
     assert marker.exists()
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    with pytest.raises(CacheError):
+    with pytest.raises(CacheError, match="not a complete FrameSkip cache: CURRENT is missing"):
         Cache.load(tmp_path / "c")
-    assert [p for p in tmp_path.iterdir() if p.name.startswith(".c.tmp")]  # debris, not a cache
+    debris = [p.name for p in (tmp_path / "c").iterdir()]
+    assert len(debris) == 1 and debris[0].startswith(".gen-") and ".tmp-" in debris[0]
     cache = Cache.build(lerobot_v30, out=tmp_path / "c")
-    assert cache.ratios and not [p for p in tmp_path.iterdir() if p.name.startswith(".c.tmp")]
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["CURRENT", cache.generation]
     cross_check(cache, open_source(lerobot_v30), [0.2])
