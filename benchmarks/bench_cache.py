@@ -6,7 +6,8 @@ in one run:
 - the raw reference: ``pyarrow.parquet.read_table`` of the action column plus numpy;
 - ``Cache.build`` end to end (read + fingerprint + score + prune 7 ratios + write), with
   the share of time spent reading, scoring and writing (median of repeats);
-- ``Cache.load`` time (memory-mapped);
+- ``Cache.load`` time (memory-mapped) at each verification level (``headers``,
+  ``structure``, ``full``: the default), per million frames;
 - the anonymous (heap) memory each extra worker process adds when it opens the cache and
   touches every array, against workers that copy the same arrays into their heap.
 
@@ -25,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from frameskip.cache import Cache
+from frameskip.cache import VERIFY_LEVELS, Cache
 from frameskip.testing import make_set, write_lerobot_v30_dataset
 
 RATIOS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 1.0)
@@ -100,11 +101,14 @@ def main() -> None:
         total = statistics.median(b[0] for b in builds)
         med = lambda name: statistics.median(getattr(b[1], name) for b in builds)  # noqa: E731
         read, score, write = med("read"), med("score"), med("write")
-        loads = []
-        for _ in range(5):
-            start = time.perf_counter()
-            Cache.load(Path(tmp) / "cache")
-            loads.append(time.perf_counter() - start)
+        loads = {}
+        for level in VERIFY_LEVELS[::-1]:
+            times = []
+            for _ in range(5):
+                start = time.perf_counter()
+                Cache.load(Path(tmp) / "cache", verify=level)
+                times.append(time.perf_counter() - start)
+            loads[level] = statistics.median(times)
         mapped = worker_memory(Path(tmp) / "cache", args.workers, copy=False)
         copied = worker_memory(Path(tmp) / "cache", args.workers, copy=True)
         cache_mb = sum(f.stat().st_size for f in (Path(tmp) / "cache").rglob("*.npy")) / 1e6
@@ -132,7 +136,11 @@ def main() -> None:
     ):
         print(f"  {name:16s}: {t * 1000:8.1f} ms  {t / total:6.1%}")
     print(f"read vs raw pyarrow: {read / statistics.median(raw):.2f}x (includes the fingerprint)")
-    print(f"load      : {statistics.median(loads) * 1000:8.2f} ms median of 5 (target < 200 ms)")
+    for level, t in loads.items():
+        print(
+            f"load ({level:9s}): {t * 1000:8.2f} ms median of 5, "
+            f"{t * 1000 / (n_frames / 1e6):7.2f} ms per million frames"
+        )
     print(
         f"worker extra heap, memory-mapped: {statistics.median(mapped) / 1024:7.1f} MiB each "
         f"(copied arrays: {statistics.median(copied) / 1024:7.1f} MiB each)"

@@ -15,6 +15,7 @@ import logging
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +42,7 @@ class Group:
 
     rank: int
     world_size: int
-    pg: object | None = None
+    pg: Any = None
 
 
 @contextlib.contextmanager
@@ -170,7 +171,7 @@ def _gather_rows(local: np.ndarray, table, bounds: np.ndarray, group: Group):
         [torch.zeros_like(mine) for _ in range(group.world_size)] if group.rank == 0 else None
     )
     dist.gather(mine, gathered, dst=0, group=group.pg)
-    if group.rank != 0:
+    if gathered is None:  # not rank 0
         return None
     return np.concatenate([g[:, : int(n)].numpy() for g, n in zip(gathered, sizes)], axis=1)
 
@@ -180,7 +181,7 @@ def _gather_vac(part, group: Group) -> list[dict] | None:
     import torch.distributed as dist
 
     summary = {k: getattr(part, k) for k in ("encoder", "failures", "frames_encoded", "seconds")}
-    shares = [None] * group.world_size if group.rank == 0 else None
+    shares: list[Any] | None = [None] * group.world_size if group.rank == 0 else None
     dist.gather_object(summary, shares, dst=0, group=group.pg)
     return shares
 
@@ -197,7 +198,7 @@ def merge_vac_shares(shares: list[dict] | None):
     for share in shares:
         for key, value in share["seconds"].items():
             seconds[key] = seconds.get(key, 0.0) + value
-    encoder = next((s["encoder"] for s in shares if s["encoder"]), {})
+    encoder: dict = next((s["encoder"] for s in shares if s["encoder"]), {})
     return VACResult(
         vac=np.zeros(0),
         failures=[f for s in shares for f in s["failures"]],

@@ -11,6 +11,7 @@ from frameskip.sources import (
     DatasetNotFoundError,
     LeRobotV21Source,
     LeRobotV30Source,
+    SourceError,
     open_source,
 )
 from frameskip.testing import (
@@ -478,3 +479,30 @@ def test_unknown_episode_request(lerobot_v30):
     src = open_source(lerobot_v30)
     with pytest.raises(KeyError, match=r"unknown episode id\(s\) 42"):
         src.read_actions([1, 42])
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda i: i["features"].update(action="float32"), "feature 'action' must be an object"),
+        (lambda i: i["features"]["action"].update(shape=["7"]), "'shape' must be a list of non"),
+        (lambda i: i["features"]["action"].update(shape=[7.5]), "'shape' must be a list of non"),
+        (lambda i: i["features"]["action"].update(shape=7), "'shape' must be a list of non"),
+        (lambda i: i["features"]["action"].update(dtype=3), "'dtype' must be a string"),
+        (lambda i: i["features"]["action"].update(names="x"), "'names' must be a list or"),
+        (lambda i: i.update(fps="30"), "field 'fps' must be int or float"),
+        (lambda i: i.update(total_episodes=True), "field 'total_episodes' must be int"),
+        (lambda i: i.update(codebase_version=3.0), "field 'codebase_version' must be str"),
+    ],
+)
+def test_info_json_with_odd_types_is_refused_naming_the_field(
+    copy_dataset, lerobot_v30, change, message
+):
+    root = copy_dataset(lerobot_v30)
+    path = root / "meta" / "info.json"
+    info = json.loads(path.read_text())
+    change(info)
+    path.write_text(json.dumps(info))
+    with pytest.raises(SourceError, match=message) as err:
+        open_source(root)
+    assert "info.json" in str(err.value)

@@ -104,7 +104,9 @@ class Cache:
         for ratio in manifest["ratios"]:
             key = ratio_key(ratio)
             self._ratio_arrays[float(ratio)] = _RatioArrays(
-                *(arrays[f"ratios/{key}/{n}"] for n in ("frames", "offsets", "achieved"))
+                frames=arrays[f"ratios/{key}/frames"],
+                offsets=arrays[f"ratios/{key}/offsets"],
+                achieved=arrays[f"ratios/{key}/achieved"],
             )
         self._ratio_arrays.update(extra or {})
         self._views: dict[float, RetainedView] = {}

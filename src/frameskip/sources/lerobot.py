@@ -87,7 +87,53 @@ def read_info(root: str | Path) -> dict:
         raise SourceError(f"cannot parse {path}: {exc}") from exc
     if not isinstance(info, dict) or not isinstance(info.get("features"), dict):
         raise SourceError(f"{path}: expected a JSON object with a 'features' mapping")
+    _check_info(info, path)
     return info
+
+
+_INFO_FIELDS = {
+    "codebase_version": (str,),
+    "fps": (int, float),
+    "total_episodes": (int,),
+    "total_frames": (int,),
+    "chunks_size": (int,),
+    "data_path": (str,),
+    "video_path": (str,),
+}
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _check_info(info: dict, path: Path) -> None:
+    """Types of every ``info.json`` field the reader uses; SourceError naming the field."""
+    for key, kinds in _INFO_FIELDS.items():
+        value = info.get(key)
+        if value is None:
+            continue
+        ok = isinstance(value, kinds) and not isinstance(value, bool)
+        if not ok:
+            expected = " or ".join(k.__name__ for k in kinds)
+            raise SourceError(f"{path}: field {key!r} must be {expected}, got {value!r}")
+    for name, feature in info["features"].items():
+        where = f"{path}: feature {name!r}"
+        if not isinstance(feature, dict):
+            raise SourceError(
+                f"{where} must be an object, got {type(feature).__name__} {feature!r}"
+            )
+        if not isinstance(feature.get("dtype"), str):
+            raise SourceError(f"{where}: 'dtype' must be a string, got {feature.get('dtype')!r}")
+        shape = feature.get("shape")
+        if shape is not None and not (
+            isinstance(shape, list) and all(_is_int(d) and d >= 0 for d in shape)
+        ):
+            raise SourceError(
+                f"{where}: 'shape' must be a list of non-negative integers, got {shape!r}"
+            )
+        names = feature.get("names")
+        if names is not None and not isinstance(names, (list, dict)):
+            raise SourceError(f"{where}: 'names' must be a list or an object, got {names!r}")
 
 
 def _flatten_names(names: Any) -> tuple[str, ...] | None:
