@@ -50,6 +50,9 @@ def test_two_gloo_ranks_build_the_same_cache_as_one_process(lerobot_v30, tmp_pat
     assert run.returncode == 0, run.stdout + run.stderr
     multi = Cache.load(tmp_path / "multi")
     assert cache_digest(multi) == cache_digest(single)
+    # The single-process build streams chunk by chunk; the ranks score shares in memory:
+    # every array file is byte-identical (same sizes and checksums).
+    assert multi.manifest["files"] == single.manifest["files"]
     assert multi.manifest["config_hash"] == single.manifest["config_hash"]
     assert run.stdout.count("cache:") == 1  # the summary is printed by rank 0 only
     # A second distributed run finds the cache and reuses it.

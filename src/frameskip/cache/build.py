@@ -28,13 +28,13 @@ from frameskip.annotations import Annotations
 from frameskip.api import score_and_prune_batch
 from frameskip.cache.format import (
     CACHE_FORMAT,
-    DISPLAY_FIELDS,
     GENERATION_RE,
     MANIFEST,
     POINTER,
     SCORE_FIELDS,
     CacheError,
     CacheMismatchError,
+    array_dtype,
     describe_file,
     ratio_key,
     read_pointer,
@@ -164,18 +164,19 @@ class ScoringInputs:
 @dataclass(frozen=True)
 class BuildRequest:
     """What a build was asked for, resolved once: the source, config, ratios (1.0 added),
-    VAC settings, output path, the action table and its fingerprint details."""
+    VAC settings and output path; with ``read`` also the whole action table and its
+    fingerprint details (a streaming build reads the actions chunk by chunk instead)."""
 
     source: Any
     config: FrameSkipConfig
     ratios: list[float]
     vac: Any
     path: Path
-    table: Any
-    details: dict
+    table: Any = None
+    details: dict | None = None
 
     @classmethod
-    def resolve(cls, source, *, config=None, ratios=DEFAULT_RATIOS, vac=None, out=None):
+    def resolve(cls, source, *, config=None, ratios=DEFAULT_RATIOS, vac=None, out=None, read=True):
         from frameskip.sources import open_source
 
         cfg = resolve_config(config)
@@ -183,8 +184,16 @@ class BuildRequest:
         ratios = sorted({check_ratio(r) for r in ratios} | {1.0})
         vac = vac_settings(vac)
         path = Path(out) if out is not None else default_cache_path(source, cfg, vac)
+        if not read:
+            return cls(source, cfg, ratios, vac, path)
         table = source.read_actions()
         return cls(source, cfg, ratios, vac, path, table, source.fingerprint_details(table))
+
+    @property
+    def streams(self) -> bool:
+        """Whether this build can run in bounded memory: no VAC and no dataset-wide action
+        scaling, so every episode is scored from its own actions alone."""
+        return self.vac is None and self.config.importance.action_scaling == "none"
 
 
 def build_cache(
@@ -199,6 +208,7 @@ def build_cache(
     threads: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     vac=None,
+    chunk_frames: int = 1 << 22,
 ) -> Cache:
     """Score ``source`` and write the cache (or load it if a verified, matching one exists).
 
@@ -215,19 +225,37 @@ def build_cache(
             ``"column:NAME"``) or a :class:`frameskip.visual.pipeline.VACSettings`; None
             leaves VAC uniform. Frames that cannot be decoded are recorded as failures (their
             episode's VAC is constant) unless the settings are strict.
+        chunk_frames: frames read and scored at a time when the build streams (no VAC, no
+            dataset-wide action scaling): peak memory is bounded by the chunk, not the
+            dataset, and the arrays are identical to an in-memory build's.
     A matching cache that lacks some of ``ratios`` gets them from its stored scores.
     """
     start = time.perf_counter()
-    req = BuildRequest.resolve(source, config=config, ratios=ratios, vac=vac, out=out)
+    cfg = resolve_config(config)
+    streaming = vac_settings(vac) is None and cfg.importance.action_scaling == "none"
+    req = BuildRequest.resolve(
+        source, config=cfg, ratios=ratios, vac=vac, out=out, read=not streaming
+    )
     timings = BuildTimings(read=time.perf_counter() - start)
     with locked(req.path):
         remove_debris(req.path)
-        if not force:
-            existing = find_matching(
-                req.path, req.config, req.details, req.ratios, vac_key(req.vac)
-            )
+        if not force and (req.path / POINTER).exists():
+            details = req.details or req.source.fingerprint_details()  # streamed if needed
+            existing = find_matching(req.path, req.config, details, req.ratios, vac_key(req.vac))
             if existing is not None:
                 return existing
+        if req.streams:
+            from frameskip.cache.stream import stream_build
+
+            return stream_build(
+                req,
+                annotations=annotations,
+                gripper_dims=gripper_dims,
+                threads=threads,
+                progress=_stage(progress, "score", req.source.num_frames),
+                chunk_frames=chunk_frames,
+                timings=timings,
+            )
         inputs = ScoringInputs.prepare(req.source, req.config, req.table, annotations, gripper_dims)
         vac_result = None
         start = time.perf_counter()
@@ -298,16 +326,15 @@ def write_from_scores(
         "global_from": np.asarray(table.global_from, dtype=np.int64),
     }
     for name in SCORE_FIELDS:
-        dtype = {"transitions": np.bool_}.get(
-            name, np.float32 if name in DISPLAY_FIELDS else np.float64
+        arrays[f"scores/{name}"] = np.asarray(
+            getattr(scores, name), dtype=array_dtype(f"scores/{name}")
         )
-        arrays[f"scores/{name}"] = np.asarray(getattr(scores, name), dtype=dtype)
     arrays.update(_ratio_arrays(views, arrays["global_from"]))
-    manifest = _manifest(req, inputs, views)
+    manifest = _manifest(req, inputs, req.details, _achieved_summary(views, table.num_frames))
     manifest["vac"] = vac_manifest(req.vac, vac_result)
     manifest["failures"] = [] if vac_result is None else list(vac_result.failures)
     manifest["timings"] = {"read_s": timings.read, "score_s": timings.score}
-    write_generation(req.path, arrays, manifest)
+    write_generation(req.path, lambda tmp: (manifest, save_arrays(tmp, arrays)))
     timings.write = time.perf_counter() - start
     start = time.perf_counter()
     cache = Cache.load(req.path, verify="headers")
@@ -375,42 +402,62 @@ def _add_ratios_locked(cache: Cache, ratios: Sequence[float]) -> Cache:
     manifest = json.loads(json.dumps(cache.manifest))  # a deep copy of plain JSON
     manifest["ratios"] = sorted(set(manifest["ratios"]) | set(views))
     manifest["achieved"].update(_achieved_summary(views, cache.num_frames))
-    write_generation(cache.path, new_arrays, manifest, link_from=cache.generation_path)
+
+    def fill(tmp: Path) -> tuple[dict, dict]:
+        files = link_files(cache.generation_path, tmp, cache.manifest["files"])
+        return manifest, {**files, **save_arrays(tmp, new_arrays)}
+
+    write_generation(cache.path, fill)
     return Cache.load(cache.path, verify="headers")
 
 
 # -- writing a generation -------------------------------------------------------------------------
 
 
-def write_generation(
-    root: Path, arrays: dict[str, np.ndarray], manifest: dict, link_from: Path | None = None
-) -> str:
-    """Write ``arrays`` (names relative, without ``.npy``) and ``manifest`` as a new
-    generation of ``root``, point ``CURRENT`` at it and remove the others. With
-    ``link_from``, every file of that generation listed in its manifest and not in
-    ``arrays`` is hard-linked (copied where links are not possible). Call under the lock."""
+def write_generation(root: Path, fill: Callable[[Path], tuple[dict, dict]]) -> str:
+    """Write a new generation of ``root``, point ``CURRENT`` at it, remove the others.
+
+    ``fill(tmp)`` writes the arrays into the empty temporary folder ``tmp`` and returns the
+    manifest (without ``files``) and the ``files`` entries (:func:`describe_file`). The
+    manifest is written last; nothing is visible to readers before the pointer moves.
+    Call under the lock. Returns the generation's name.
+    """
+    created = not root.exists()
     _prepare_root(root)
     build_id = uuid.uuid4().hex
     name = f"gen-{build_id}"
-    manifest = {**manifest, "build_id": build_id, "complete": True}
-    files = dict(manifest.get("files", {})) if link_from is not None else {}
-    with atomic_directory(root / name) as tmp:
-        for rel in arrays:
-            (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
-        if link_from is not None:
-            for rel in files:
-                if rel[: -len(".npy")] not in arrays:
-                    (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
-                    _link_or_copy(link_from / rel, tmp / rel)
-        for rel, array in arrays.items():
-            file = tmp / f"{rel}.npy"
-            save_npy(file, array)
-            files[f"{rel}.npy"] = describe_file(file, np.ascontiguousarray(array))
-        manifest["files"] = files
-        write_json_atomic(tmp / MANIFEST, manifest)
+    try:
+        with atomic_directory(root / name) as tmp:
+            manifest, files = fill(tmp)
+            manifest = {**manifest, "build_id": build_id, "complete": True, "files": files}
+            write_json_atomic(tmp / MANIFEST, manifest)
+    except BaseException:
+        if created:  # a failed first build leaves no trace
+            shutil.rmtree(root, ignore_errors=True)
+        raise
     write_text_atomic(root / POINTER, name + "\n")
     _remove_other_generations(root, keep=name)
     return name
+
+
+def save_arrays(tmp: Path, arrays: dict[str, np.ndarray]) -> dict[str, dict]:
+    """Save ``arrays`` (names relative, without ``.npy``) under ``tmp``; their entries."""
+    files = {}
+    for rel, array in arrays.items():
+        array = np.asarray(array)
+        file = tmp / f"{rel}.npy"
+        file.parent.mkdir(parents=True, exist_ok=True)
+        save_npy(file, array)
+        files[f"{rel}.npy"] = describe_file(file, array.dtype, array.shape)
+    return files
+
+
+def link_files(src: Path, tmp: Path, files: dict[str, dict]) -> dict[str, dict]:
+    """Hard-link (or copy) the listed files of generation ``src`` into ``tmp``."""
+    for rel in files:
+        (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+        _link_or_copy(src / rel, tmp / rel)
+    return dict(files)
 
 
 def _link_or_copy(src: Path, dst: Path) -> None:
@@ -526,8 +573,8 @@ def _achieved_summary(views: dict[float, RetainedView], n_frames: int) -> dict[s
     return out
 
 
-def _manifest(req: BuildRequest, inputs: ScoringInputs, views) -> dict:
-    source, cfg, table = req.source, req.config, req.table
+def _manifest(req: BuildRequest, inputs: ScoringInputs, details: dict, achieved: dict) -> dict:
+    source, cfg = req.source, req.config
     dims, scale = inputs.gripper_dims, inputs.action_scale
     return {
         "format": CACHE_FORMAT,
@@ -540,10 +587,10 @@ def _manifest(req: BuildRequest, inputs: ScoringInputs, views) -> dict:
             "format": source.format,
             "root": None if source.root is None else str(source.root),
             "action_key": source.action_key,
-            "fingerprint": fingerprint_from_details(req.details),
-            "details": req.details,
-            "episodes": table.num_episodes,
-            "frames": table.num_frames,
+            "fingerprint": fingerprint_from_details(details),
+            "details": details,
+            "episodes": int(details["episodes"]),
+            "frames": int(details["frames"]),
             "fps": None if source.fps is None else float(source.fps),
             "camera_keys": list(source.camera_keys),
             "action_names": None if source.action_names is None else list(source.action_names),
@@ -552,7 +599,7 @@ def _manifest(req: BuildRequest, inputs: ScoringInputs, views) -> dict:
         "action_scale": None if scale is None else [float(x) for x in scale],
         "tpi_prior": inputs.prior.to_dict(),
         "ratios": req.ratios,
-        "achieved": _achieved_summary(views, table.num_frames),
+        "achieved": achieved,
     }
 
 

@@ -98,7 +98,7 @@ def array_names(ratios: Iterable[float]) -> list[str]:
 # -- checksums ------------------------------------------------------------------------------------
 
 
-def file_checksum(path: Path, chunk: int = 16 << 20) -> str:
+def file_checksum(path: Path, chunk: int = 1 << 20) -> str:
     """xxh3-128 hex digest of a file's bytes (about 7 GB/s on one core)."""
     import xxhash
 
@@ -109,12 +109,12 @@ def file_checksum(path: Path, chunk: int = 16 << 20) -> str:
     return h.hexdigest()
 
 
-def describe_file(path: Path, array: np.ndarray) -> dict[str, Any]:
+def describe_file(path: Path, dtype: np.dtype, shape: tuple[int, ...]) -> dict[str, Any]:
     """The manifest entry of one written array: size in bytes, dtype, shape, checksum."""
     return {
         "bytes": path.stat().st_size,
-        "dtype": array.dtype.str,
-        "shape": [int(s) for s in array.shape],
+        "dtype": np.dtype(dtype).str,
+        "shape": [int(s) for s in shape],
         "xxh3_128": file_checksum(path),
     }
 

@@ -193,19 +193,84 @@ def as_float_matrix(arr: Any, what: str) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64)
 
 
-def parallel_digest(data: np.ndarray, parts: int = 8) -> bytes:
-    """SHA-256 of ``parts`` equal slices hashed in threads, then of their digests.
+DIGEST_PARTS = 8
 
-    Deterministic for given bytes (the slicing depends only on the length); hashlib
-    releases the GIL, so large arrays hash on every core.
+
+class ActionDigest:
+    """The action fingerprint computed incrementally: fed the actions of all episodes in
+    ascending id order, chunk by chunk, it gives exactly what one pass over the whole
+    table gives (SHA-256 of ``DIGEST_PARTS`` equal byte slices, then of their digests).
+
+    ``n_frames`` (N) must be the dataset's total frame count; the slices depend only on
+    the byte length N * D * 8.
     """
-    from concurrent.futures import ThreadPoolExecutor
 
-    flat = np.ascontiguousarray(data).reshape(-1).view(np.uint8)
-    slices = np.array_split(flat, parts)
-    with ThreadPoolExecutor(min(parts, os.cpu_count() or 1)) as pool:
-        digests = list(pool.map(lambda part: hashlib.sha256(part).digest(), slices))
-    return hashlib.sha256(b"".join(digests)).digest()
+    def __init__(self, source: TrajectorySource, n_frames: int):
+        self.source = source
+        self.n_frames = int(n_frames)
+        self._dim: int | None = None
+        self._hashers = [hashlib.sha256() for _ in range(DIGEST_PARTS)]
+        self._bounds: np.ndarray | None = None
+        self._pos = 0
+        self._ids: list[np.ndarray] = []
+        self._lengths: list[np.ndarray] = []
+
+    def update(self, table: ActionTable) -> None:
+        """Feed the next chunk (the episodes after those already fed)."""
+        actions = np.ascontiguousarray(table.actions, dtype="<f8")
+        if self._dim is None:
+            self._dim = int(actions.shape[1])
+            total = self.n_frames * self._dim * 8
+            q, r = divmod(total, DIGEST_PARTS)
+            sizes = [q + 1] * r + [q] * (DIGEST_PARTS - r)
+            self._bounds = np.concatenate([[0], np.cumsum(sizes)])
+        elif actions.shape[1] != self._dim:
+            raise ValueError(
+                f"{self.source.name}: actions have {actions.shape[1]} dimensions in some "
+                f"episodes and {self._dim} in others"
+            )
+        data = memoryview(actions.reshape(-1).view(np.uint8))
+        start, end = self._pos, self._pos + len(data)
+        assert self._bounds is not None
+        jobs = []
+        for k in range(DIGEST_PARTS):
+            lo, hi = max(start, int(self._bounds[k])), min(end, int(self._bounds[k + 1]))
+            if lo < hi:
+                jobs.append((self._hashers[k], data[lo - start : hi - start]))
+        if len(jobs) > 1:  # hashlib releases the GIL: large chunks hash on every core
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(min(len(jobs), os.cpu_count() or 1)) as pool:
+                list(pool.map(lambda job: job[0].update(job[1]), jobs))
+        elif jobs:
+            jobs[0][0].update(jobs[0][1])
+        self._pos = end
+        self._ids.append(np.asarray(table.episode_indices, dtype="<i8"))
+        self._lengths.append(np.asarray(table.lengths, dtype="<i8"))
+
+    def details(self) -> dict:
+        """The fingerprint details (see :meth:`TrajectorySource.fingerprint_details`)."""
+        dim = self._dim or 0
+        if self._pos != self.n_frames * dim * 8:
+            raise ValueError(
+                f"{self.source.name}: the episodes hold {self._pos // max(dim * 8, 1)} frames, "
+                f"the dataset's metadata {self.n_frames}"
+            )
+        ids = np.concatenate(self._ids) if self._ids else np.zeros(0, dtype="<i8")
+        lengths = np.concatenate(self._lengths) if self._lengths else np.zeros(0, dtype="<i8")
+        ids_lengths = np.ascontiguousarray(np.stack([ids, lengths], axis=1), dtype="<i8")
+        h = hashlib.blake2b(digest_size=20)
+        h.update(np.asarray([self.n_frames, dim], dtype="<i8").tobytes())
+        h.update(hashlib.sha256(b"".join(x.digest() for x in self._hashers)).digest())
+        return {
+            "format": self.source.format,
+            "action_key": self.source.action_key,
+            "action_dim": dim,
+            "episodes": int(ids.size),
+            "frames": self.n_frames,
+            "lengths_sha": _sha(ids_lengths.reshape(-1).view(np.uint8)),
+            "actions_sha": h.hexdigest(),
+        }
 
 
 def _sha(data: Any) -> str:
@@ -296,6 +361,21 @@ class TrajectorySource(abc.ABC):
         """``(E,)`` int64 episode ids, ascending."""
         return np.asarray([e.episode_index for e in self.episodes()], dtype=np.int64)
 
+    def iter_action_chunks(self, max_frames: int = 1 << 22) -> Iterator[ActionTable]:
+        """The actions of every episode in ascending id order, as tables of consecutive
+        episodes holding at most ``max_frames`` frames each (one episode when longer), so
+        a whole dataset can be processed in bounded memory."""
+        ids: list[int] = []
+        frames = 0
+        for info in self.episodes():
+            if ids and frames + info.length > max_frames:
+                yield self.read_actions(ids)
+                ids, frames = [], 0
+            ids.append(info.episode_index)
+            frames += info.length
+        if ids:
+            yield self.read_actions(ids)
+
     def fingerprint_details(self, table: ActionTable | None = None) -> dict:
         """Parts of the content fingerprint, so a mismatch can be explained.
 
@@ -303,26 +383,13 @@ class TrajectorySource(abc.ABC):
         (N), ``lengths_sha`` (over episode ids and lengths) and ``actions_sha`` (over
         the float64 action bytes and their shape). Computed once and cached; pass the
         full ``read_actions()`` table when it is already in hand to avoid a second read.
+        Without it the actions are streamed in bounded chunks.
         """
         if self._fingerprint_cache is None:
-            if table is None:
-                table = self.read_actions()
-            ids_lengths = np.ascontiguousarray(
-                np.stack([table.episode_indices, table.lengths], axis=1), dtype="<i8"
-            )
-            actions = np.ascontiguousarray(table.actions, dtype="<f8")
-            h = hashlib.blake2b(digest_size=20)
-            h.update(np.asarray(actions.shape, dtype="<i8").tobytes())
-            h.update(parallel_digest(actions.reshape(-1).view(np.uint8)))
-            self._fingerprint_cache = {
-                "format": self.format,
-                "action_key": self.action_key,
-                "action_dim": int(actions.shape[1]),
-                "episodes": table.num_episodes,
-                "frames": table.num_frames,
-                "lengths_sha": _sha(ids_lengths.reshape(-1).view(np.uint8)),
-                "actions_sha": h.hexdigest(),
-            }
+            digest = ActionDigest(self, self.num_frames if table is None else table.num_frames)
+            for chunk in [table] if table is not None else self.iter_action_chunks():
+                digest.update(chunk)
+            self._fingerprint_cache = digest.details()
         return dict(self._fingerprint_cache)
 
     def fingerprint(self) -> str:
