@@ -49,11 +49,10 @@ def test_fit_prior_from_annotations_feeds_gmm_tpi():
     np.testing.assert_allclose(prior.means, [0.3, 0.7, 0.95], atol=0.02)
     cfg = frameskip.FrameSkipConfig.from_dict({"importance": {"tpi_prior": "gmm"}})
     s = frameskip.score_trajectory(np.zeros((101, 2)), tpi_prior=prior, config=cfg)
-    assert (
-        abs(int(s.tpi.argmax()) - 95) <= 2
-        or abs(int(s.tpi.argmax()) - 30) <= 2
-        or abs(int(s.tpi.argmax()) - 70) <= 2
-    )
+    # One TPI peak per annotated stage (progress 0.3, 0.7, 0.95 of 101 frames).
+    peaks = [t for t in range(1, 100) if s.tpi[t - 1] < s.tpi[t] >= s.tpi[t + 1]]
+    assert len(peaks) == 3
+    np.testing.assert_allclose(peaks, [30, 70, 95], atol=2)
 
 
 @pytest.mark.parametrize(

@@ -42,11 +42,10 @@ def test_score_refuses_a_mismatched_cache_and_force_rebuilds(lerobot_v30, tmp_pa
     out = str(tmp_path / "c")
     assert CliRunner().invoke(main, ["score", str(lerobot_v30), "--out", out]).exit_code == 0
     bad = CliRunner().invoke(main, ["score", str(lerobot_v30), "--out", out, "--preset", "avi"])
-    assert (
-        bad.exit_code == 1
-        and "does not match" in bad.output
-        or "built for something else" in bad.output
-    )
+    assert bad.exit_code == 1, bad.output
+    assert f"cache {out} was built for something else" in bad.output
+    assert "preserve_transitions: cache has True, asked False" in bad.output
+    assert "pass --force" in bad.output
     ok = CliRunner().invoke(
         main, ["score", str(lerobot_v30), "--out", out, "--preset", "avi", "--force"]
     )

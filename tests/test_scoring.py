@@ -46,6 +46,11 @@ def test_sampled_visual_features_with_explicit_frames():
     frames = np.array([0, 10, 20, 39])
     feats = np.array([[0.0], [0.0], [5.0], [5.0]])
     s = frameskip.score_trajectory(actions, visual_features=feats, visual_frames=frames)
+    # dv = [0, 5, 0] over da = [10, 10, 19] * sqrt(2); frame 0 takes frame 10's value.
+    at_samples = [0.0, 0.0, 5 / (10 * math.sqrt(2) + 1e-6), 0.0]
+    raw = np.interp(np.arange(40), frames, at_samples)
+    raw = np.minimum(raw, np.percentile(raw, 95))
+    np.testing.assert_allclose(s.vac, minmax(raw), rtol=1e-6)
     assert s.vac.argmax() == 20
 
 
@@ -67,17 +72,31 @@ def test_gripper_fallback_uses_normalised_action_change():
 
 
 def test_transition_outranks_equal_base_even_at_zero():
-    # Constant arm, one gripper flip: with only AVI the base is equal on both frames.
+    # Constant arm, one gripper flip at frame 3. With the only cue weighted 0 the base score
+    # is 0 on every frame, so the ranking comes from the floor and the gripper factor alone.
     actions = np.zeros((6, 2))
     actions[3:, 1] = 1.0
-    cfg = FrameSkipConfig(importance=ImportanceConfig(use_vac=False, use_tpi=False))
-    s = frameskip.score_trajectory(actions, gripper_dims=[1], config=cfg)
-    assert s.combined[3] > s.combined[0]
-    cfg0 = FrameSkipConfig(importance=ImportanceConfig(use_vac=False, use_tpi=False))
-    zero = frameskip.score_trajectory(
-        np.array([[0, 0], [0, 0], [0, 1.0]]), gripper_dims=[1], config=cfg0
+    zero_base = FrameSkipConfig(
+        importance=ImportanceConfig(use_vac=False, use_tpi=False, alpha=0.0, gripper_floor=0.05)
     )
-    assert zero.combined[2] > zero.combined[1]
+    s = frameskip.score_trajectory(actions, gripper_dims=[1], config=zero_base)
+    np.testing.assert_allclose(s.combined, [0.05, 0.05, 0.05, 0.1, 0.05, 0.05])
+    assert int(np.argmax(s.combined)) == 3
+    # Without the floor a zero base stays zero: the factor has nothing to multiply.
+    no_floor = FrameSkipConfig(
+        importance=ImportanceConfig(use_vac=False, use_tpi=False, alpha=0.0, gripper_floor=0.0)
+    )
+    flat = frameskip.score_trajectory(actions, gripper_dims=[1], config=no_floor)
+    np.testing.assert_allclose(flat.combined, 0.0)
+    # Equal non-zero base (TPI is symmetric: frames 2 and 3 of 6): the flip at 2 doubles.
+    tpi_only = FrameSkipConfig(importance=ImportanceConfig(use_avi=False, use_vac=False))
+    flip = np.zeros((6, 2))
+    flip[2:, 1] = 1.0
+    s = frameskip.score_trajectory(flip, gripper_dims=[1], config=tpi_only)
+    base = 0.2 * s.tpi
+    assert base[2] == pytest.approx(base[3]) and base[2] > 0
+    assert s.combined[2] == pytest.approx(2 * s.combined[3])
+    np.testing.assert_allclose(np.delete(s.combined, 2), np.delete(base, 2) + 0.05)
 
 
 def test_action_scaling_changes_what_dominates():

@@ -29,7 +29,8 @@ def test_inspect_writes_the_figure_with_thumbnails(real_full, lerobot_v30_real, 
 def test_inspect_ratios_and_errors(real_full, memory_cache, tmp_path):
     out = tmp_path / "a.png"
     ok = run(inspect_command, [real_full.path, "-e", 0, "--ratios", "0.15,0.3", "--out", out])
-    assert ok.exit_code == 0, ok.output and out.is_file()
+    assert ok.exit_code == 0, ok.output
+    assert out.is_file()
     no_data = run(inspect_command, [memory_cache.path, "-e", 0, "--dpi", 40, "--out", out])
     assert no_data.exit_code == 0 and "without thumbnails" in no_data.output
     missing = run(inspect_command, [real_full.path, "-e", 99, "--out", out])
@@ -67,4 +68,6 @@ def test_compare_command(real_full, real_avi, tmp_path):
     assert "per episode" in diff.output and "J @ 0.2" in diff.output
     assert plot.is_file() and Image.open(plot).size[0] > 100
     only = run(compare_command, [real_full.path, real_avi.path, "--ratios", "0.3"])
-    assert only.exit_code == 0 and "0.3" in only.output
+    assert only.exit_code == 0, only.output
+    shown = [line.split()[0] for line in only.output.splitlines() if line.strip()[:2] == "0."]
+    assert shown == ["0.3"]

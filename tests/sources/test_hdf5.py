@@ -3,8 +3,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from frameskip.testing import write_robomimic_hdf5
 from frameskip.sources import HDF5Source, open_source
+from frameskip.testing import write_robomimic_hdf5
 
 h5py = pytest.importorskip("h5py", reason="needs the 'data' extra")
 pytest.importorskip("pyarrow", reason="needs the 'data' extra")

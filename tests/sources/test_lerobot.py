@@ -7,16 +7,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from frameskip.testing import (
-    CAMERA_KEY,
-    write_lerobot_v21_dataset,
-    write_lerobot_v30_dataset,
-)
 from frameskip.sources import (
     DatasetNotFoundError,
     LeRobotV21Source,
     LeRobotV30Source,
     open_source,
+)
+from frameskip.testing import (
+    CAMERA_KEY,
+    write_lerobot_v21_dataset,
+    write_lerobot_v30_dataset,
 )
 
 pa = pytest.importorskip("pyarrow", reason="needs the 'data' extra")

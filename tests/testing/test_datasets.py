@@ -6,6 +6,7 @@ import sys
 import numpy as np
 import pytest
 
+from frameskip.sources import open_source
 from frameskip.testing import (
     ACTION_NAMES,
     CAMERA_KEY,
@@ -16,7 +17,6 @@ from frameskip.testing import (
     write_lerobot_v21_dataset,
     write_lerobot_v30_dataset,
 )
-from frameskip.sources import open_source
 
 h5py = pytest.importorskip("h5py", reason="needs the 'data' extra")
 pq = pytest.importorskip("pyarrow.parquet", reason="needs the 'data' extra")

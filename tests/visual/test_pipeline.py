@@ -101,18 +101,31 @@ def test_precomputed_embedding_column(tmp_path, pick_place):
 
 
 def test_several_cameras_are_averaged(tmp_path, pick_place):
+    import h5py
+
     from frameskip.testing import write_robomimic_hdf5
 
     path = write_robomimic_hdf5(tmp_path / "img.hdf5", pick_place[:2], image_size=24)
+    rng = np.random.default_rng(0)
+    with h5py.File(path, "a") as fh:  # two cameras whose content changes differently
+        for name in ("demo_0", "demo_1"):
+            obs = fh["data"][name]["obs"]
+            n = obs["agentview_image"].shape[0]
+            moving = np.cumsum(rng.integers(0, 4, size=n)).astype(np.uint8)
+            obs["agentview_image"][...] = moving[:, None, None, None]
+            wrist = np.zeros((n, 24, 24, 3), dtype=np.uint8)
+            wrist[n // 2 :] = 200  # one jump half-way
+            obs.create_dataset("eye_in_hand_image", data=wrist)
     src = open_source(path)
-    cam = src.camera_keys[0]
-    one = compute_vac(
-        src, src.read_actions(), VACSettings(cameras=(cam,)), frameskip.FrameSkipConfig()
-    )
-    two = compute_vac(
-        src, src.read_actions(), VACSettings(cameras=(cam, cam)), frameskip.FrameSkipConfig()
-    )
-    np.testing.assert_allclose(one.vac, two.vac)
+    cam_a, cam_b = sorted(src.camera_keys)
+    cfg = frameskip.FrameSkipConfig()
+    table = src.read_actions()
+    a = compute_vac(src, table, VACSettings(cameras=(cam_a,)), cfg)
+    b = compute_vac(src, table, VACSettings(cameras=(cam_b,)), cfg)
+    both = compute_vac(src, table, VACSettings(cameras=(cam_a, cam_b)), cfg)
+    assert not np.allclose(a.vac, b.vac)
+    np.testing.assert_allclose(both.vac, (a.vac + b.vac) / 2)
+    assert both.frames_encoded == a.frames_encoded + b.frames_encoded
 
 
 def test_two_ranks_give_the_same_vac_cache(still_arm_moving_scene, tmp_path):
