@@ -1,0 +1,162 @@
+"""Every usage line in the README's bash blocks names a real command and real options.
+
+A usage line starts with ``frameskip`` or ``frameskip-lerobot-train`` (continuation lines are
+indented or follow a trailing backslash; ``# ...`` comments are dropped). The words after
+``frameskip`` that name subcommands are walked down the click groups; every ``--option``
+on the line must then be accepted by that command, and a value written for a
+``click.Choice`` option (``--preset full``, ``--tpi gaussian|gmm``) must be one of its choices.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from pathlib import Path
+
+import click
+import pytest
+
+from frameskip.cli import main
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+PROGRAMS = ("frameskip", "frameskip-lerobot-train")
+_OPTION = re.compile(r"(?<![\w-])(--[A-Za-z][\w.-]*)(?:[= ]([^\s\[\]]+))?")
+
+
+def usage_lines(text: str) -> list[str]:
+    """The usage lines of the ``bash`` blocks, continuation lines joined."""
+    lines: list[str] = []
+    for block in re.findall(r"```bash\n(.*?)```", text, flags=re.S):
+        current: str | None = None
+        for raw in block.splitlines():
+            line = re.sub(r"\s+#\s.*$", "", raw).rstrip()
+            continued = current is not None and (raw[:1].isspace() or current.endswith("\\"))
+            if continued:
+                current = current.rstrip("\\").rstrip() + " " + line.strip()
+                continue
+            if current is not None:
+                lines.append(current)
+                current = None
+            if line.split(" ", 1)[0] in PROGRAMS:
+                current = line
+        if current is not None:
+            lines.append(current)
+    return lines
+
+
+LINES = usage_lines(README.read_text(encoding="utf-8"))
+
+
+def resolve(words: list[str]) -> tuple[click.Command, list[str]]:
+    """The command a line runs and the path of names to it (``frameskip bench run``)."""
+    command: click.Command = main
+    path = ["frameskip"]
+    for word in words:
+        if not isinstance(command, click.Group) or word.startswith("-"):
+            break
+        sub = command.get_command(click.Context(command), word)
+        if sub is None:
+            if word.isupper() or not word.isalpha():
+                break  # a placeholder such as DATASET or a path
+            raise AssertionError(f"`{' '.join(path)}` has no subcommand {word!r}")
+        command, path = sub, [*path, word]
+    assert not isinstance(command, click.Group), f"`{' '.join(path)}` needs a subcommand"
+    return command, path
+
+
+def check_frameskip_line(line: str) -> None:
+    command, path = resolve(line.split()[1:])
+    params = {opt: p for p in command.params for opt in (*p.opts, *p.secondary_opts)}
+    ctx = click.Context(command)
+    for name, value in _OPTION.findall(line):
+        if name == "--help":
+            continue
+        assert name in params, f"`{' '.join(path)}` has no option {name}; it has " + ", ".join(
+            sorted(o for o in params if o.startswith("--"))
+        )
+        param = params[name]
+        if not value or value.isupper() or value.startswith(("$", "-")) or "..." in value:
+            continue  # no value, or a placeholder
+        if isinstance(param.type, click.Choice):
+            for choice in value.split("|"):
+                assert choice in param.type.choices, (
+                    f"`{' '.join(path)} {name}`: {choice!r} is not one of {param.type.choices}"
+                )
+        elif not getattr(param, "is_flag", False):
+            try:
+                param.type_cast_value(ctx, [value] if param.multiple else value)
+            except click.BadParameter as err:
+                raise AssertionError(f"`{' '.join(path)} {name} {value}`: {err}") from None
+
+
+def check_lerobot_train_line(line: str) -> None:
+    from frameskip.training import lerobot_train
+
+    ours, rest = lerobot_train.split_argv(line.split()[1:])
+    assert "cache" in ours, "the lerobot-train line must name the cache"
+    probe = [f"--frameskip.{k}={v}" for k, v in ours.items()] + ["--frameskip.zz_probe=1"]
+    with pytest.raises(SystemExit) as err:
+        lerobot_train.main(probe)
+    assert "unknown flags ['zz_probe']" in str(err.value), (
+        f"the README lists a --frameskip flag the script refuses: {err.value}"
+    )
+    train = pytest.importorskip("lerobot.configs.train")
+    fields = {f.name for f in dataclasses.fields(train.TrainPipelineConfig)}
+    for arg in rest:
+        if arg.startswith("--"):
+            top = arg[2:].split("=", 1)[0].split(".", 1)[0]
+            assert top in fields, f"lerobot-train has no option --{top}"
+
+
+def _xfail_known(line: str):
+    # The demo command's options are being reshaped together with its usage line.
+    if line.startswith("frameskip demo [--root"):
+        return pytest.param(
+            line, marks=pytest.mark.xfail(strict=True, reason="demo has no --root yet")
+        )
+    return line
+
+
+def test_the_readme_has_usage_lines():
+    programs = {line.split()[0] for line in LINES}
+    assert programs == set(PROGRAMS)
+    commands = {" ".join(line.split()[:2]) for line in LINES if line.startswith("frameskip ")}
+    assert {"frameskip score", "frameskip info", "frameskip annotate"} <= commands
+
+
+@pytest.mark.parametrize("line", [_xfail_known(line) for line in LINES])
+def test_usage_line(line):
+    if line.startswith("frameskip-lerobot-train"):
+        check_lerobot_train_line(line)
+    else:
+        check_frameskip_line(line)
+
+
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        ("frameskip score DATASET --no-such-option", "has no option --no-such-option"),
+        ("frameskip nothing CACHE", "has no subcommand 'nothing'"),
+        ("frameskip score DATASET --preset fancy", "'fancy' is not one of"),
+        ("frameskip score DATASET --tpi gaussian|bayes", "'bayes' is not one of"),
+        ("frameskip bench", "needs a subcommand"),
+        ("frameskip info CACHE --threads 2", "has no option --threads"),
+        ("frameskip score DATASET --threads many", "--threads many"),
+    ],
+)
+def test_a_wrong_usage_line_is_caught(line, message):
+    with pytest.raises(AssertionError, match=re.escape(message)):
+        check_frameskip_line(line)
+
+
+def test_continuation_lines_are_joined_and_comments_dropped():
+    text = (
+        "```bash\nframeskip score DATASET [--ratios 0.1]\n"
+        "                        [--force]   # rebuild\n"
+        "frameskip-lerobot-train --frameskip.cache=c/ \\\n    --policy.type=act\n"
+        "make test\n```\n```python\nframeskip.score_trajectory(x)\n```\n"
+    )
+    assert usage_lines(text) == [
+        "frameskip score DATASET [--ratios 0.1] [--force]",
+        "frameskip-lerobot-train --frameskip.cache=c/ --policy.type=act",
+    ]
