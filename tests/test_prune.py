@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 
 import frameskip
 from frameskip.config import FrameSkipConfig
-from frameskip.prune import fill_gaps, forced_mask, random_keys, target_counts
+from frameskip.prune import fill_gaps, forced_mask, target_counts
 from frameskip.segments import Segments
 
 SCORES = np.array([0.1, 0.9, 0.3, 0.8, 0.2, 0.7, 0.4, 0.6, 0.5, 0.0])
@@ -63,26 +63,6 @@ def test_forced_set_larger_than_target_is_kept_whole():
     assert kept.tolist() == list(range(10))
 
 
-def test_forced_top_decile_ignores_constant_actions():
-    seg = Segments.from_lengths([20])
-    actions = np.ones((20, 3))
-    forced = forced_mask(actions, seg, gripper_dims=None, fraction=0.1, transition_tol=0.05)
-    assert np.flatnonzero(forced).tolist() == [0, 19]
-
-
-def test_top_decile_is_ceil_and_ties_go_earlier():
-    seg = Segments.from_lengths([21])
-    actions = np.zeros((21, 1))
-    actions[5:, 0] = 1  # change 1 at frame 5
-    actions[9:, 0] = 2  # change 1 at frame 9
-    actions[15:, 0] = 3  # change 1 at frame 15; ceil(2.1) = 3 -> all three; tie order irrelevant
-    forced = forced_mask(actions, seg, gripper_dims=None, fraction=0.1, transition_tol=0.05)
-    assert np.flatnonzero(forced).tolist() == [0, 5, 9, 15, 20]
-    seg = Segments.from_lengths([11])
-    forced = forced_mask(actions[:11], seg, gripper_dims=None, fraction=0.1, transition_tol=0.05)
-    assert np.flatnonzero(forced).tolist() == [0, 5, 9, 10]  # ceil(1.1) = 2 frames: 5 and 9
-
-
 def test_gap_filling_known_answer():
     pos, seg = fill_gaps(np.array([0, 10, 11, 30]), np.zeros(4, dtype=np.int64), max_gap=4)
     # 0..10: ceil(10/4) - 1 = 2 frames at 0 + 10j//3; 11..30: 4 frames at 11 + 19j//5.
@@ -99,20 +79,6 @@ def test_gap_filling_through_prune_raises_achieved_ratio():
     kept = frameskip.prune(scores, np.zeros((100, 1)), 0.02, config=cfg(k_min=1, max_gap=20))
     assert kept[0] == 10 and kept[-1] == 90 and np.diff(kept).max() <= 20
     assert len(kept) == len(set(kept.tolist())) > 2
-
-
-def test_random_is_reproducible_per_seed_and_differs_across_episodes():
-    keys0 = random_keys(Segments.from_lengths([50], [0]), seed=0)
-    assert np.array_equal(keys0, random_keys(Segments.from_lengths([50], [0]), seed=0))
-    assert not np.array_equal(keys0, random_keys(Segments.from_lengths([50], [1]), seed=0))
-    assert not np.array_equal(keys0, random_keys(Segments.from_lengths([50], [0]), seed=1))
-    assert 0 <= keys0.min() and keys0.max() < 1
-    actions = np.zeros((200, 2))
-    a = frameskip.prune(np.zeros(200), actions, 0.2, config="random", episode_index=3)
-    b = frameskip.prune(np.zeros(200), actions, 0.2, config="random", episode_index=3)
-    c = frameskip.prune(np.zeros(200), actions, 0.2, config="random", episode_index=4)
-    assert a.tolist() == b.tolist() != c.tolist()
-    assert len(a) == 40
 
 
 def test_random_ignores_scores():

@@ -16,6 +16,8 @@ from rich.table import Table
 
 from frameskip import __version__
 from frameskip.config import PRESETS, FrameSkipConfig, preset
+from frameskip.cues.tpi import PRIORS
+from frameskip.visual.encoders import ENCODERS
 
 DEFAULT_RATIOS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 1.0)
 console = Console()
@@ -240,7 +242,7 @@ def _with(options):
 @config_option
 @click.option(
     "--tpi",
-    type=click.Choice(["gaussian", "gmm"]),
+    type=click.Choice(PRIORS.names()),
     default=None,
     help="Progress prior (gmm needs --annotations).",
 )
@@ -253,7 +255,7 @@ def _with(options):
     "vac_spec",
     default="off",
     show_default=True,
-    help="VAC from frames: dinov2 | pixels | column:NAME | off.",
+    help=f"VAC from frames: {' | '.join(ENCODERS)} | column:NAME | off.",
 )
 @click.option(
     "--vac-model", default=None, help="DINOv2 model id or local directory (facebook/dinov2-small)."

@@ -20,12 +20,13 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from frameskip.cues.tpi import PRIORS
+from frameskip.selection import SELECTIONS
+
 # Bumped whenever a formula changes, so caches built by older scoring code are refused.
 SCORING_VERSION = 1
 
 ACTION_SCALINGS = ("none", "std", "range")
-TPI_PRIORS = ("gaussian", "gmm")
-SELECTIONS = ("importance", "random")
 
 
 @dataclass(frozen=True)
@@ -65,7 +66,7 @@ class ImportanceConfig:
 
     def validate(self) -> None:
         _check_choice("importance.action_scaling", self.action_scaling, ACTION_SCALINGS)
-        _check_choice("importance.tpi_prior", self.tpi_prior, TPI_PRIORS)
+        PRIORS.check(self.tpi_prior)
         for name in ("alpha", "beta", "gamma", "avi_lambda", "gripper_boost", "gripper_floor"):
             _check_range(f"importance.{name}", getattr(self, name), lo=0.0)
         _check_int(f"importance.{'avi_window'}", self.avi_window, lo=1)
@@ -97,7 +98,7 @@ class PruningConfig:
     """Seed of the random selection (combined with the episode index)."""
 
     def validate(self) -> None:
-        _check_choice("pruning.selection", self.selection, SELECTIONS)
+        SELECTIONS.check(self.selection)
         _check_int("pruning.k_min", self.k_min, lo=1)
         _check_range("pruning.action_change_fraction", self.action_change_fraction, 0.0, 1.0)
         if self.max_gap is not None:

@@ -10,24 +10,37 @@ For a trajectory of T frames and retention ratio r:
   when there are too few. Because S is a prefix of the importance ranking, the result is
   exactly *F plus the top (K_r - |F|) other frames by importance*, ties to the earlier frame;
   it is computed that way, for all ratios from one ranking. |F| > K_r keeps F alone.
+- The ranking and F come from the selection strategy named by ``pruning.selection``
+  (:mod:`frameskip.selection`: ``importance`` ranks by I, ``random`` by a seeded hash).
 - Optional gap filling (``max_gap``): evenly spaced frames are inserted into every gap
   between consecutive retained frames wider than max_gap, never duplicating an index.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from frameskip.config import FrameSkipConfig, resolve_config
-from frameskip.cues.avi import action_change, action_scale
-from frameskip.cues.gripper import gripper_transitions, normalise_dims
-from frameskip.segments import Segments, check_finite
+from frameskip.segments import Segments
+from frameskip.selection import SELECTIONS, SelectionInputs, forced_mask, random_keys
+from frameskip.validation import check_ratio, check_ratios
 
-_EPS = 1e-9  # guards floor/ceil of products like 0.29 * 100 against rounding
+__all__ = [
+    "RetainedView",
+    "check_ratio",
+    "fill_gaps",
+    "forced_mask",
+    "prune_batch",
+    "random_keys",
+    "remap",
+    "select_views",
+    "target_counts",
+]
+
+_EPS = 1e-9  # guards floor of products like 0.29 * 100 against rounding
 
 
 @dataclass(frozen=True)
@@ -47,13 +60,6 @@ class RetainedView:
         return self.indices[self.offsets[i] : self.offsets[i + 1]]
 
 
-def check_ratio(ratio: float) -> float:
-    ok = isinstance(ratio, (int, float, np.floating)) and not isinstance(ratio, bool)
-    if not ok or not math.isfinite(ratio) or not 0.0 < ratio <= 1.0:
-        raise ValueError(f"retention ratio must be in (0, 1], got {ratio!r}")
-    return float(ratio)
-
-
 def target_counts(lengths: np.ndarray, ratio: float, k_min: int) -> np.ndarray:
     """``K_r = min(T, max(K_min, floor(r * T)))`` per trajectory: (E,) int64."""
     check_ratio(ratio)
@@ -61,59 +67,6 @@ def target_counts(lengths: np.ndarray, ratio: float, k_min: int) -> np.ndarray:
         return lengths.copy()
     k = np.floor(ratio * lengths + _EPS).astype(np.int64)
     return np.minimum(lengths, np.maximum(k_min, k))
-
-
-def forced_mask(
-    actions: np.ndarray,
-    segments: Segments,
-    *,
-    gripper_dims: tuple[int, ...] | None,
-    fraction: float,
-    transition_tol: float,
-    change: np.ndarray | None = None,
-    transitions: np.ndarray | None = None,
-) -> np.ndarray:
-    """Boolean (N,): frames that every view keeps (first, last, transitions, top action change).
-
-    ``actions`` are scaled as for scoring; ``change`` (raw, 0 at frame 0) and ``transitions``
-    may be passed when already computed.
-    """
-    if change is None:
-        _, change = action_change(actions, segments)
-    forced = np.zeros(segments.n_frames, dtype=bool)
-    forced[segments.starts] = True
-    forced[segments.offsets[1:] - 1] = True
-    if transitions is None and gripper_dims is not None:
-        transitions = gripper_transitions(actions, segments, gripper_dims, transition_tol)
-    if transitions is not None:
-        forced |= transitions
-    if fraction > 0:
-        n_top = np.ceil(fraction * segments.lengths - _EPS).astype(np.int64)
-        rank = segments.rank_within(change)
-        forced |= (rank < n_top[segments.seg]) & (change > 0)
-    return forced
-
-
-def random_keys(segments: Segments, seed: int) -> np.ndarray:
-    """Uniform [0, 1) keys from a counter hash of (seed, episode, t): (N,).
-
-    Reproducible per seed and episode, independent of how trajectories are batched.
-    """
-    ep = segments.episode_indices[segments.seg].astype(np.uint64)
-    with np.errstate(over="ignore"):  # the hash relies on uint64 wraparound
-        return _splitmix(ep, segments.t.astype(np.uint64), seed)
-
-
-def _splitmix(ep: np.ndarray, t: np.ndarray, seed: int) -> np.ndarray:
-    x = (
-        np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15)
-        ^ ep * np.uint64(0xBF58476D1CE4E5B9)
-        ^ t * np.uint64(0x94D049BB133111EB)
-    )
-    for shift, mult in ((30, 0xBF58476D1CE4E5B9), (27, 0x94D049BB133111EB)):
-        x = (x ^ (x >> np.uint64(shift))) * np.uint64(mult)
-    x ^= x >> np.uint64(31)
-    return (x >> np.uint64(11)).astype(np.float64) / float(1 << 53)
 
 
 def fill_gaps(
@@ -155,7 +108,7 @@ def select_views(
     max_gap: int | None,
 ) -> dict[float, RetainedView]:
     """Retained views for several ratios from one ranking. ``forced`` None means no forced set."""
-    ratios = [check_ratio(r) for r in ratios]
+    ratios = check_ratios(ratios)
     rank = n_forced = None
     if any(r < 1.0 for r in ratios):
         key = ranking_key if forced is None else np.where(forced, np.inf, ranking_key)
@@ -197,59 +150,28 @@ def prune_batch(
     """Prune many trajectories (laid out by ``segments``) for several ratios.
 
     Args:
-        combined: (N,) final importance per frame.
+        combined: (N,) final importance per frame (ignored by the ``random`` selection).
         actions: (N, D) raw actions (scaled here as the config says, for the forced set);
             None when ``change`` and ``transitions`` are given (re-pruning stored scores).
         change, transitions: the scaled raw action change and gripper transitions when the
             caller already computed them with the same config.
     """
     cfg = resolve_config(config)
-    pcfg = cfg.pruning
-    if pcfg.selection == "random":
-        key, forced = random_keys(segments, pcfg.seed), None
-    else:
-        key = np.asarray(combined, dtype=np.float64)
-        if key.shape != (segments.n_frames,):
-            raise ValueError(f"scores must have shape ({segments.n_frames},), got {key.shape}")
-        check_finite(key, segments, "importance score")
-        forced = None
-        if pcfg.preserve_transitions:
-            forced = _forced_for_config(
-                actions, segments, gripper_dims, cfg, action_scale_, change, transitions
-            )
-    return select_views(key, forced, segments, ratios, k_min=pcfg.k_min, max_gap=pcfg.max_gap)
-
-
-def _forced_for_config(actions, segments, gripper_dims, cfg, scale, change, transitions):
-    """The forced set from actions, or from the stored signals when ``actions`` is None."""
-    dims = None
-    if actions is None:  # re-pruning stored scores
-        if change is None or transitions is None:
-            raise ValueError("pruning without actions needs the stored change and transitions")
-    else:
-        actions = np.asarray(actions, dtype=np.float64)
-        if actions.ndim == 1:
-            actions = actions[:, None]
-        if actions.shape[0] != segments.n_frames:
-            raise ValueError(
-                f"actions have {actions.shape[0]} rows but the scores cover "
-                f"{segments.n_frames} frames"
-            )
-        dims = normalise_dims(gripper_dims, actions.shape[1])
-        if change is None:
-            check_finite(actions, segments, "action")
-            if scale is None:
-                scale = action_scale(actions, cfg.importance.action_scaling)
-            _, change = action_change(actions if scale is None else actions / scale, segments)
-    return forced_mask(
-        actions,
-        segments,
-        gripper_dims=dims,
-        fraction=cfg.pruning.action_change_fraction,
-        transition_tol=cfg.importance.gripper_transition_tol,
-        change=change,
-        transitions=transitions,
+    strategy = SELECTIONS[cfg.pruning.selection]
+    key, forced = strategy.rank(
+        SelectionInputs(
+            combined=combined,
+            actions=actions,
+            segments=segments,
+            config=cfg,
+            gripper_dims=None if gripper_dims is None else tuple(gripper_dims),
+            scale=action_scale_,
+            change=change,
+            transitions=transitions,
+        )
     )
+    pcfg = cfg.pruning
+    return select_views(key, forced, segments, ratios, k_min=pcfg.k_min, max_gap=pcfg.max_gap)
 
 
 def remap(retained: np.ndarray, t):

@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from frameskip.config import FrameSkipConfig, resolve_config
+from frameskip.config import FrameSkipConfig, ImportanceConfig, resolve_config
 from frameskip.cues.avi import action_change, action_scale, lookahead_mean_variance
 from frameskip.cues.gripper import gripper_signal, normalise_dims
-from frameskip.cues.tpi import GaussianPrior, ProgressPrior, tpi_raw
+from frameskip.cues.tpi import ProgressPrior, prior_from_config, tpi_raw
 from frameskip.cues.vac import sample_frames, vac_from_features
 from frameskip.segments import Segments, check_finite
 
@@ -151,16 +151,10 @@ def score_batch(
     )
 
 
-def resolve_prior(prior: ProgressPrior | None, cfg) -> ProgressPrior:
-    """The prior to use: the one given, else the config's Gaussian; GMM needs a fitted prior."""
-    if prior is not None:
-        return prior
-    if cfg.tpi_prior == "gmm":
-        raise ValueError(
-            "importance.tpi_prior is 'gmm' but no fitted prior was given; pass "
-            "tpi_prior=frameskip.fit_gmm_prior(...) (or annotations to the cache builder)"
-        )
-    return GaussianPrior(sigma2=cfg.tpi_sigma2)
+def resolve_prior(prior: ProgressPrior | None, cfg: ImportanceConfig) -> ProgressPrior:
+    """The prior to use: the one given, else the one the config names (a ``gmm`` prior needs
+    fitting, so it must be given)."""
+    return prior if prior is not None else prior_from_config(cfg)
 
 
 def vac_for_trajectory(

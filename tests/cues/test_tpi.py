@@ -3,7 +3,16 @@ import math
 import numpy as np
 import pytest
 
-from frameskip.cues.tpi import GaussianPrior, GMMPrior, fit_gmm_prior, progress, tpi_raw
+from frameskip.config import ImportanceConfig
+from frameskip.cues.tpi import (
+    PRIORS,
+    GaussianPrior,
+    GMMPrior,
+    fit_gmm_prior,
+    prior_from_config,
+    progress,
+    tpi_raw,
+)
 from frameskip.segments import Segments
 
 
@@ -49,3 +58,17 @@ def test_fit_gmm_prior_finds_stage_clusters_and_is_seeded():
 def test_fit_gmm_prior_rejects_bad_values(values, message):
     with pytest.raises(ValueError, match=message):
         fit_gmm_prior(values, 3)
+
+
+def test_priors_by_name():
+    assert PRIORS.names() == ("gaussian", "gmm")
+    assert prior_from_config(ImportanceConfig(tpi_sigma2=0.3)) == GaussianPrior(sigma2=0.3)
+    gmm_cfg = ImportanceConfig(tpi_prior="gmm", gmm_components=2, gmm_seed=1)
+    with pytest.raises(ValueError, match="no fitted prior and no stage annotations"):
+        prior_from_config(gmm_cfg)
+    values = np.array([0.2, 0.21, 0.19, 0.8, 0.82, 0.79])
+    fitted = prior_from_config(gmm_cfg, values)
+    assert fitted == fit_gmm_prior(values, 2, seed=1)
+    np.testing.assert_allclose(fitted.means, [0.2, 0.8], atol=0.02)
+    with pytest.raises(ValueError, match="unknown importance.tpi_prior 'beta'; valid: gaussian"):
+        PRIORS["beta"]

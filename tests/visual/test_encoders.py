@@ -1,7 +1,13 @@
 import numpy as np
 import pytest
 
-from frameskip.visual.encoders import DinoV2Encoder, PixelEncoder, make_encoder, parse_spec
+from frameskip.visual.encoders import (
+    ENCODERS,
+    DinoV2Encoder,
+    PixelEncoder,
+    make_encoder,
+    parse_spec,
+)
 
 
 def test_pixel_encoder_block_averages():
@@ -22,6 +28,10 @@ def test_parse_spec():
         parse_spec("clip")
     with pytest.raises(ValueError, match="needs the column name"):
         parse_spec("column:")
+    assert ENCODERS.names() == ("dinov2", "pixels")
+    assert isinstance(make_encoder("pixels"), PixelEncoder)
+    with pytest.raises(ValueError, match="'column:emb' is not an image encoder"):
+        make_encoder("column:emb")
 
 
 def test_dinov2_from_a_local_directory_matches_the_model(tiny_dinov2):

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
+from frameskip.registry import Registry
 from frameskip.segments import Segments
 
 
@@ -108,3 +109,34 @@ def tpi_raw(segments: Segments, prior: ProgressPrior) -> np.ndarray:
     q = prior.density(progress(segments))
     peak = np.maximum.reduceat(q, segments.starts)
     return np.divide(q, peak[segments.seg], out=np.zeros_like(q), where=peak[segments.seg] > 0)
+
+
+# -- priors by name (``importance.tpi_prior``) ----------------------------------------------
+
+PriorBuilder = Callable[[Any, "np.ndarray | None"], ProgressPrior]
+"""``builder(importance_config, stage_progress)``: the prior a config names; ``stage_progress``
+holds the annotated stage-centre progress values in [0, 1] (None when there are none)."""
+
+PRIORS: Registry[PriorBuilder] = Registry("importance.tpi_prior")
+
+
+@PRIORS.register("gaussian")
+def _gaussian_prior(cfg: Any, stage_progress: np.ndarray | None = None) -> ProgressPrior:
+    return GaussianPrior(sigma2=cfg.tpi_sigma2)
+
+
+@PRIORS.register("gmm")
+def _gmm_prior(cfg: Any, stage_progress: np.ndarray | None = None) -> ProgressPrior:
+    if stage_progress is None:
+        raise ValueError(
+            "importance.tpi_prior is 'gmm' but no fitted prior and no stage annotations were "
+            "given; pass tpi_prior=frameskip.fit_gmm_prior(...), or annotations to the cache "
+            "builder (--annotations FILE; `frameskip annotate` proposes them)"
+        )
+    return fit_gmm_prior(stage_progress, cfg.gmm_components, cfg.gmm_seed)
+
+
+def prior_from_config(cfg: Any, stage_progress: np.ndarray | None = None) -> ProgressPrior:
+    """The prior ``cfg.tpi_prior`` names (``cfg`` an :class:`ImportanceConfig`), fitted to
+    ``stage_progress`` where the prior needs data (``gmm``)."""
+    return PRIORS[cfg.tpi_prior](cfg, stage_progress)

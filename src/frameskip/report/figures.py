@@ -23,10 +23,10 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import ConnectionPatch
 from matplotlib.transforms import blended_transform_factory
 
-from frameskip.prune import forced_mask
 from frameskip.report.stats import CUE_LABELS, default_ratios
 from frameskip.scoring import FrameScores
 from frameskip.segments import Segments
+from frameskip.selection import forced_mask, has_forced_set
 
 logger = logging.getLogger(__name__)
 
@@ -79,7 +79,7 @@ def forced_frames(cache, scores: FrameScores) -> np.ndarray:
     transitions and the top action-change fraction), or none when the cache's config does not
     preserve them (or selects at random)."""
     cfg = cache.config
-    if cfg.pruning.selection == "random" or not cfg.pruning.preserve_transitions:
+    if not has_forced_set(cfg):
         return np.zeros(0, dtype=np.int64)
     t = len(scores)
     mask = forced_mask(

@@ -13,11 +13,15 @@
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 
 import numpy as np
 
-ENCODERS = ("dinov2", "pixels", "column:NAME")
+from frameskip.registry import Registry
+
 DEFAULT_DINOV2 = "facebook/dinov2-small"
+COLUMN_PREFIX = "column:"
+OFF = ("off", "none")
 
 
 class Encoder(abc.ABC):
@@ -40,6 +44,13 @@ class Encoder(abc.ABC):
 
     def describe(self) -> dict:
         return {"encoder": self.name, "label": self.label}
+
+
+EncoderFactory = Callable[..., Encoder]
+"""``factory(model=None, device=None) -> Encoder``."""
+
+ENCODERS: Registry[EncoderFactory] = Registry("VAC encoder", also=("column:NAME", "off"))
+"""Image encoders by name. ``column:NAME`` (stored vectors) and ``off`` are not encoders."""
 
 
 class PixelEncoder(Encoder):
@@ -111,25 +122,31 @@ class DinoV2Encoder(Encoder):
         return {**super().describe(), "model": self.model_id, "device": self.device.type}
 
 
+@ENCODERS.register("dinov2")
+def _dinov2(model: str | None = None, device: str | None = None) -> Encoder:
+    return DinoV2Encoder(model, device=device)
+
+
+@ENCODERS.register("pixels")
+def _pixels(model: str | None = None, device: str | None = None) -> Encoder:
+    return PixelEncoder()  # model-free: the model and device do not apply
+
+
 def parse_spec(spec: str | None) -> tuple[str, str | None]:
     """``"dinov2"`` -> (dinov2, None); ``"column:emb"`` -> (column, emb); off -> (off, None)."""
-    if spec in (None, "", "off", "none"):
+    if spec in (None, "", *OFF):
         return "off", None
-    if spec.startswith("column:"):
-        name = spec.split(":", 1)[1]
+    if spec.startswith(COLUMN_PREFIX):
+        name = spec[len(COLUMN_PREFIX) :]
         if not name:
             raise ValueError("--vac column:NAME needs the column name")
         return "column", name
-    if spec in ("dinov2", "pixels"):
-        return spec, None
-    raise ValueError(f"unknown VAC encoder {spec!r}; valid: {', '.join(ENCODERS)}, off")
+    return ENCODERS.check(spec), None
 
 
 def make_encoder(spec: str, model: str | None = None, device: str | None = None) -> Encoder:
-    """An image encoder by name (``dinov2`` or ``pixels``)."""
+    """An image encoder by name (see :data:`ENCODERS`)."""
     kind, _ = parse_spec(spec)
-    if kind == "pixels":
-        return PixelEncoder()
-    if kind == "dinov2":
-        return DinoV2Encoder(model, device=device)
-    raise ValueError(f"{spec!r} is not an image encoder")
+    if kind not in ENCODERS:
+        raise ValueError(f"{spec!r} is not an image encoder; valid: {', '.join(ENCODERS)}")
+    return ENCODERS[kind](model=model, device=device)
