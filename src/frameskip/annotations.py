@@ -19,8 +19,6 @@ never sees annotations.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from frameskip.cues.tpi import GMMPrior, fit_gmm_prior
+from frameskip.fileio import write_text_atomic
+from frameskip.validation import check_actions, check_gripper_dims, is_int
 
 FORMAT = "frameskip-annotations/1"
 
@@ -101,15 +101,7 @@ class Annotations:
             text = yaml.safe_dump(data, sort_keys=False)
         else:
             text = json.dumps(data, indent=2) + "\n"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as fh:
-                fh.write(text)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_text_atomic(path, text)
         return path
 
 
@@ -160,10 +152,10 @@ def _parse_episode(item, pos: int) -> EpisodeAnnotation:
     if missing:
         raise ValueError(f"{where} lacks {', '.join(missing)}")
     ep, length = item["episode_index"], item["length"]
-    if not _is_int(ep) or ep < 0:
+    if not is_int(ep) or ep < 0:
         raise ValueError(f"{where}: episode_index must be a non-negative integer, got {ep!r}")
     where = f"episode {ep}"
-    if not _is_int(length) or length < 1:
+    if not is_int(length) or length < 1:
         raise ValueError(f"{where}: length must be a positive integer, got {length!r}")
     if not isinstance(item["stages"], list) or not item["stages"]:
         raise ValueError(f"{where}: stages must be a non-empty list")
@@ -173,16 +165,12 @@ def _parse_episode(item, pos: int) -> EpisodeAnnotation:
             frame, label = raw.get("frame"), raw.get("label")
         else:
             frame, label = raw, None
-        if not _is_int(frame) or not 0 <= frame < length:
+        if not is_int(frame) or not 0 <= frame < length:
             raise ValueError(f"{where}: stage frame {frame!r} is not an integer in [0, {length})")
         if label is not None and not isinstance(label, str):
             raise ValueError(f"{where}: stage label {label!r} is not a string")
         stages.append(Stage(int(frame), label))
     return EpisodeAnnotation(int(ep), int(length), tuple(stages))
-
-
-def _is_int(value) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
 
 
 def make_annotations(
@@ -217,13 +205,13 @@ def propose_from_gripper(
     the gripper open). Returns the annotations and the ids of episodes with no transition
     (left out).
     """
-    from frameskip.cues.gripper import gripper_transitions, normalise_dims
+    from frameskip.cues.gripper import gripper_transitions
     from frameskip.segments import Segments
 
     items, skipped = [], []
     for episode, actions in actions_per_episode:
-        actions = np.asarray(actions, dtype=np.float64)
-        dims = normalise_dims(list(gripper_dims), actions.shape[1])
+        actions = check_actions(actions, where=f"episode {episode}")
+        dims = check_gripper_dims(list(gripper_dims), actions.shape[1])
         seg = Segments.from_lengths([actions.shape[0]], [episode])
         moving = gripper_transitions(actions, seg, dims, tol)
         frames = np.flatnonzero(moving)

@@ -13,9 +13,10 @@ import numpy as np
 from frameskip.config import resolve_config
 from frameskip.cues.avi import action_scale as _action_scale
 from frameskip.cues.tpi import ProgressPrior
-from frameskip.prune import RetainedView, check_ratio, prune_batch
-from frameskip.scoring import FrameScores, as_actions, score_batch
+from frameskip.prune import RetainedView, prune_batch
+from frameskip.scoring import FrameScores, score_batch
 from frameskip.segments import Segments
+from frameskip.validation import check_actions, check_ratio, check_ratios, check_vector
 
 
 def prune(
@@ -41,7 +42,7 @@ def prune(
             f"trajectory {episode_index}: scores must be a non-empty 1-D array, got shape "
             f"{combined.shape}"
         )
-    actions = as_actions(actions)
+    actions = check_actions(actions)
     if actions.shape[0] != combined.size:
         raise ValueError(
             f"trajectory {episode_index}: {combined.size} scores but {actions.shape[0]} actions"
@@ -119,10 +120,8 @@ def score_and_prune_batch(
         ``action_scale`` is given (or scaling is ``none``).
     """
     cfg = resolve_config(config)
-    ratios = [check_ratio(r) for r in ratios]
-    if not ratios:
-        raise ValueError("give at least one retention ratio")
-    actions = as_actions(actions)
+    ratios = check_ratios(ratios)
+    actions = check_actions(actions)
     segments = Segments.from_lengths(lengths, episode_indices)
     if segments.n_trajectories == 0:
         raise ValueError("no trajectories given (lengths is empty)")
@@ -131,9 +130,7 @@ def score_and_prune_batch(
             f"actions have {actions.shape[0]} rows but the lengths sum to {segments.n_frames}"
         )
     if vac is not None:
-        vac = np.asarray(vac, dtype=np.float64)
-        if vac.shape != (segments.n_frames,):
-            raise ValueError(f"vac must have shape ({segments.n_frames},), got {vac.shape}")
+        vac = check_vector(vac, segments.n_frames, "vac")
     if action_scale is None:
         action_scale = _action_scale(actions, cfg.importance.action_scaling)
 

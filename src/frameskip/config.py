@@ -14,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -22,6 +21,7 @@ from typing import Any
 
 from frameskip.cues.tpi import PRIORS
 from frameskip.selection import SELECTIONS
+from frameskip.validation import check_choice, check_int, check_number
 
 # Bumped whenever a formula changes, so caches built by older scoring code are refused.
 SCORING_VERSION = 1
@@ -65,18 +65,18 @@ class ImportanceConfig:
     """A gripper dim 'changes' at t when |delta| exceeds this fraction of its range."""
 
     def validate(self) -> None:
-        _check_choice("importance.action_scaling", self.action_scaling, ACTION_SCALINGS)
+        check_choice("importance.action_scaling", self.action_scaling, ACTION_SCALINGS)
         PRIORS.check(self.tpi_prior)
         for name in ("alpha", "beta", "gamma", "avi_lambda", "gripper_boost", "gripper_floor"):
-            _check_range(f"importance.{name}", getattr(self, name), lo=0.0)
-        _check_int(f"importance.{'avi_window'}", self.avi_window, lo=1)
-        _check_int("importance.vac_max_frames", self.vac_max_frames, lo=2)
-        _check_int("importance.gmm_components", self.gmm_components, lo=1)
-        _check_int("importance.gmm_seed", self.gmm_seed, lo=0)
-        _check_range("importance.vac_clip_percentile", self.vac_clip_percentile, 0.0, 100.0)
-        _check_range("importance.vac_eps", self.vac_eps, lo=0.0, lo_open=True)
-        _check_range("importance.tpi_sigma2", self.tpi_sigma2, lo=0.0, lo_open=True)
-        _check_range("importance.gripper_transition_tol", self.gripper_transition_tol, 0.0, 1.0)
+            check_number(f"importance.{name}", getattr(self, name), lo=0.0)
+        check_int("importance.avi_window", self.avi_window, lo=1)
+        check_int("importance.vac_max_frames", self.vac_max_frames, lo=2)
+        check_int("importance.gmm_components", self.gmm_components, lo=1)
+        check_int("importance.gmm_seed", self.gmm_seed, lo=0)
+        check_number("importance.vac_clip_percentile", self.vac_clip_percentile, 0.0, 100.0)
+        check_number("importance.vac_eps", self.vac_eps, lo=0.0, lo_open=True)
+        check_number("importance.tpi_sigma2", self.tpi_sigma2, lo=0.0, lo_open=True)
+        check_number("importance.gripper_transition_tol", self.gripper_transition_tol, 0.0, 1.0)
         if not (self.use_avi or self.use_vac or self.use_tpi):
             raise ValueError("importance: at least one of use_avi, use_vac, use_tpi must be true")
 
@@ -99,11 +99,11 @@ class PruningConfig:
 
     def validate(self) -> None:
         SELECTIONS.check(self.selection)
-        _check_int("pruning.k_min", self.k_min, lo=1)
-        _check_range("pruning.action_change_fraction", self.action_change_fraction, 0.0, 1.0)
+        check_int("pruning.k_min", self.k_min, lo=1)
+        check_number("pruning.action_change_fraction", self.action_change_fraction, 0.0, 1.0)
         if self.max_gap is not None:
-            _check_int("pruning.max_gap", self.max_gap, lo=1)
-        _check_int("pruning.seed", self.seed, lo=0)
+            check_int("pruning.max_gap", self.max_gap, lo=1)
+        check_int("pruning.seed", self.seed, lo=0)
 
 
 @dataclass(frozen=True)
@@ -191,7 +191,7 @@ PRESETS: tuple[str, ...] = tuple(_PRESETS)
 
 def preset(name: str) -> FrameSkipConfig:
     """Configuration of an ablation variant: random, avi, avi+tpi, avi+vac, avi+vac+tpi, full."""
-    _check_choice("preset", name, PRESETS)
+    check_choice("preset", name, PRESETS)
     importance, pruning = _PRESETS[name]
     return FrameSkipConfig(preset=name, importance=importance, pruning=pruning)
 
@@ -223,25 +223,3 @@ def _check_keys(section: str, data: Mapping[str, Any], valid: tuple[str, ...]) -
         raise ValueError(
             f"unknown {section} key(s) {', '.join(map(repr, unknown))}; valid: {', '.join(valid)}"
         )
-
-
-def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
-    if value not in choices:
-        raise ValueError(f"unknown {name} {value!r}; valid: {', '.join(choices)}")
-
-
-def _check_int(name: str, value: Any, lo: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < lo:
-        raise ValueError(f"{name} must be an integer >= {lo}, got {value!r}")
-
-
-def _check_range(
-    name: str, value: Any, lo: float = -math.inf, hi: float = math.inf, lo_open: bool = False
-) -> None:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    ok = ok and (value > lo if lo_open else value >= lo) and value <= hi
-    if not ok:
-        bound = f"> {lo}" if lo_open else f">= {lo}"
-        if hi != math.inf:
-            bound += f" and <= {hi}"
-        raise ValueError(f"{name} must be a finite number {bound}, got {value!r}")

@@ -15,10 +15,11 @@ import numpy as np
 
 from frameskip.config import FrameSkipConfig, ImportanceConfig, resolve_config
 from frameskip.cues.avi import action_change, action_scale, lookahead_mean_variance
-from frameskip.cues.gripper import gripper_signal, normalise_dims
+from frameskip.cues.gripper import gripper_signal
 from frameskip.cues.tpi import ProgressPrior, prior_from_config, tpi_raw
 from frameskip.cues.vac import sample_frames, vac_from_features
 from frameskip.segments import Segments, check_finite
+from frameskip.validation import check_actions, check_gripper_dims, check_vector
 
 UNIFORM = 1.0
 """Value of a normalised component that is constant within a trajectory."""
@@ -58,16 +59,6 @@ class FrameScores:
         return FrameScores(segments=one, **cut)
 
 
-def as_actions(actions: np.ndarray, what: str = "actions") -> np.ndarray:
-    """Actions as a (N, D) float64 array; 1-D input is taken as D = 1."""
-    arr = np.asarray(actions, dtype=np.float64)
-    if arr.ndim == 1:
-        arr = arr[:, None]
-    if arr.ndim != 2:
-        raise ValueError(f"{what} must have shape (T, D), got {arr.shape}")
-    return arr
-
-
 def score_batch(
     actions: np.ndarray,
     segments: Segments,
@@ -90,13 +81,13 @@ def score_batch(
             ``action_scaling`` over the given actions.
     """
     cfg = resolve_config(config).importance
-    actions = as_actions(actions)
+    actions = check_actions(actions)
     if actions.shape[0] != segments.n_frames:
         raise ValueError(
             f"actions have {actions.shape[0]} rows but the lengths sum to {segments.n_frames}"
         )
     check_finite(actions, segments, "action")
-    dims = normalise_dims(gripper_dims, actions.shape[1])
+    dims = check_gripper_dims(gripper_dims, actions.shape[1])
     raw_actions = actions
     scale = (
         action_scale_ if action_scale_ is not None else action_scale(actions, cfg.action_scaling)
@@ -112,9 +103,7 @@ def score_batch(
     if vac_raw is None:
         vac_n = np.full(segments.n_frames, UNIFORM)
     else:
-        vac_raw = np.asarray(vac_raw, dtype=np.float64)
-        if vac_raw.shape != (segments.n_frames,):
-            raise ValueError(f"vac_raw must have shape ({segments.n_frames},), got {vac_raw.shape}")
+        vac_raw = check_vector(vac_raw, segments.n_frames, "vac_raw")
         check_finite(vac_raw, segments, "VAC value")
         vac_n = segments.minmax(vac_raw, UNIFORM)
 
@@ -172,7 +161,7 @@ def vac_for_trajectory(
     frames listed in ``frames``. Actions are scaled as the config says before differencing.
     """
     cfg = resolve_config(config).importance
-    actions = as_actions(actions)
+    actions = check_actions(actions)
     t_len = actions.shape[0]
     one = Segments.from_lengths([t_len], [episode_index])
     feats = np.asarray(features, dtype=np.float64)
@@ -230,7 +219,7 @@ def score_trajectory(
 
     T = 0 raises; T = 1 gives uniform components. Errors name ``episode_index``.
     """
-    actions = as_actions(actions)
+    actions = check_actions(actions)
     if actions.shape[0] == 0:
         raise ValueError(f"trajectory {episode_index}: no frames (T = 0)")
     segments = Segments.from_lengths([actions.shape[0]], [episode_index])

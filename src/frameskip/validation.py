@@ -136,7 +136,7 @@ def check_gripper_dims(
         if not -n_dims <= dim < n_dims:
             raise ValueError(
                 f"{_prefix(where)}gripper dim {dim} is out of range for {n_dims}-D actions "
-                f"(valid: {-n_dims}..{n_dims - 1})"
+                f"(D={n_dims}; valid: {-n_dims}..{n_dims - 1})"
             )
         out.add(int(dim) % n_dims)
     return tuple(sorted(out)) or None

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from frameskip.cues.gripper import gripper_change, gripper_transitions, normalise_dims
+from frameskip.cues.gripper import gripper_change, gripper_transitions
 from frameskip.segments import Segments
 
 
@@ -35,14 +35,3 @@ def test_constant_gripper_and_trajectory_boundaries():
     a = actions_with([1, 1, 1, 0, 0, 1])
     seg = Segments.from_lengths([3, 3])  # first: constant; second: flips at its frame 2
     np.testing.assert_allclose(gripper_change(a, seg, (1,)), [0, 0, 0, 0, 0, 1])
-
-
-def test_normalise_dims():
-    assert normalise_dims([-1], 7) == (6,)
-    assert normalise_dims([6, -1, 2], 7) == (2, 6)
-    assert normalise_dims(None, 7) is None
-    assert normalise_dims([], 7) is None
-    with pytest.raises(ValueError, match=r"out of range for 7-D actions"):
-        normalise_dims([7], 7)
-    with pytest.raises(ValueError, match="not an integer"):
-        normalise_dims([1.5], 7)

@@ -61,7 +61,7 @@ def test_error_classes_are_catchable_as_builtin_types():
 
 @pytest.mark.parametrize(
     ("dims", "expected"),
-    [(None, None), (-1, (6,)), ([6], (6,)), ((-1, 6, 0), (0, 6)), ([-7], (0,)), ((), ())],
+    [(None, None), (-1, (6,)), ([6], (6,)), ((-1, 6, 0), (0, 6)), ([-7], (0,)), ((), None)],
 )
 def test_normalize_gripper_dims(dims, expected):
     assert normalize_gripper_dims(dims, 7, "ds") == expected

@@ -83,7 +83,10 @@ def test_one_dimensional_episodes_become_columns():
         ({"actions": [np.zeros((2, 2))], "tasks": ["a", "b"]}, "2 tasks for 1 episodes"),
         ({"actions": [np.zeros((2, 2))] * 2, "episode_indices": [1, 1]}, "unique"),
         ({"actions": [np.zeros((2, 2))], "states": [{"s": np.zeros((3, 1))}]}, "3 rows"),
-        ({"actions": [np.zeros((2, 2, 2))]}, "expected a"),
+        (
+            {"actions": [np.zeros((2, 2, 2))]},
+            r"MemorySource episode 0: actions must have shape \(T, D\), got \(2, 2, 2\)",
+        ),
     ],
 )
 def test_bad_input(kwargs, match):

@@ -9,30 +9,9 @@ the max minus min of dimension j within that trajectory (a constant dimension gi
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
 
 from frameskip.segments import Segments
-
-
-def normalise_dims(dims: Sequence[int] | None, n_dims: int) -> tuple[int, ...] | None:
-    """Validate gripper dims against the action width D; negative dims count from the end."""
-    if dims is None:
-        return None
-    out = []
-    for dim in dims:
-        if isinstance(dim, bool) or not isinstance(dim, (int, np.integer)):
-            raise ValueError(f"gripper dim {dim!r} is not an integer")
-        if not -n_dims <= dim < n_dims:
-            raise ValueError(
-                f"gripper dim {dim} is out of range for {n_dims}-D actions "
-                f"(valid: {-n_dims}..{n_dims - 1})"
-            )
-        out.append(int(dim) % n_dims)
-    if not out:
-        return None
-    return tuple(sorted(set(out)))
 
 
 def _per_dim_change(actions: np.ndarray, segments: Segments, dims: tuple[int, ...]) -> np.ndarray:

@@ -32,7 +32,7 @@ from .base import (
     normalize_gripper_dims,
 )
 from .hdf5 import HDF5Source
-from .lerobot import LeRobotV21Source, LeRobotV30Source, open_lerobot, read_info
+from .lerobot import LeRobotV21Source, LeRobotV30Source, lerobot_reader, open_lerobot, read_info
 from .memory import MemorySource
 
 __all__ = [
@@ -105,9 +105,8 @@ def _open_path(path: Path, kw: dict) -> TrajectorySource:
     if not info_path.is_file():
         raise SourceError(f"{path} has no meta/info.json; {EXPECTED_LAYOUTS}")
     info = read_info(path)
-    version = str(info.get("codebase_version", ""))
-    if version == "v3.0":
-        return LeRobotV30Source(path, **kw)
-    if version in ("v2.1", "v2.0"):
-        return LeRobotV21Source(path, **kw)
-    raise SourceError(f"{info_path}: unsupported codebase_version {version!r}; {EXPECTED_LAYOUTS}")
+    try:
+        reader = lerobot_reader(info)
+    except SourceError as err:
+        raise SourceError(f"{info_path}: {err}; {EXPECTED_LAYOUTS}") from None
+    return reader(path, **kw)

@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from frameskip.validation import check_gripper_dims
+
 logger = logging.getLogger(__name__)
 
 __all__ = [
@@ -137,27 +139,8 @@ def gripper_dims_from_names(names: Sequence[str] | None) -> tuple[int, ...] | No
 def normalize_gripper_dims(
     dims: int | Sequence[int] | None, action_dim: int, dataset: str
 ) -> tuple[int, ...] | None:
-    """Normalise gripper dims against ``action_dim``: negatives count from the end.
-
-    Returns sorted unique non-negative dims, or None for None. Raises ``ValueError``
-    naming ``dataset`` and ``action_dim`` when a dim is out of range.
-    """
-    if dims is None:
-        return None
-    if isinstance(dims, (int, np.integer)):
-        dims = (int(dims),)
-    out: set[int] = set()
-    for d in dims:
-        if isinstance(d, bool) or not isinstance(d, (int, np.integer)):
-            raise ValueError(f"{dataset}: gripper dim {d!r} is not an integer")
-        d = int(d)
-        if not -action_dim <= d < action_dim:
-            raise ValueError(
-                f"{dataset}: gripper dim {d} is out of range for action dimension "
-                f"D={action_dim} (valid: {-action_dim}..{action_dim - 1})"
-            )
-        out.add(d % action_dim)
-    return tuple(sorted(out))
+    """:func:`frameskip.validation.check_gripper_dims` with errors naming ``dataset``."""
+    return check_gripper_dims(dims, action_dim, where=dataset)
 
 
 def select_episode_ids(
@@ -181,16 +164,6 @@ def select_episode_ids(
             f"episodes with ids {int(available[0])}..{int(available[-1])}"
         )
     return req
-
-
-def as_float_matrix(arr: Any, what: str) -> np.ndarray:
-    """Coerce to a C-contiguous 2-D float64 array; 1-D input becomes ``(T, 1)``."""
-    a = np.asarray(arr)
-    if a.ndim == 1:
-        a = a[:, None]
-    if a.ndim != 2:
-        raise ValueError(f"{what}: expected a (T, D) array, got shape {a.shape}")
-    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def parallel_digest(data: np.ndarray, parts: int = 8) -> bytes:

@@ -45,7 +45,7 @@ from .base import (
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["LeRobotV21Source", "LeRobotV30Source", "open_lerobot", "read_info"]
+__all__ = ["LeRobotV21Source", "LeRobotV30Source", "lerobot_reader", "open_lerobot", "read_info"]
 
 _CAMERA_DTYPES = ("video", "image")
 _V3_DATA_DEFAULT = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -665,15 +665,27 @@ def _first_task(tasks: Any) -> str | None:
     return None
 
 
+_READERS: dict[str, type[_LeRobotSource]] = {
+    v: cls for cls in (LeRobotV30Source, LeRobotV21Source) for v in cls._versions
+}
+
+
+def lerobot_reader(info: dict) -> type[_LeRobotSource]:
+    """The reader class for a parsed ``meta/info.json`` (by its ``codebase_version``)."""
+    version = str(info.get("codebase_version", ""))
+    if version not in _READERS:
+        raise SourceError(
+            f"unsupported codebase_version {version!r} in meta/info.json "
+            f"(supported: {', '.join(_READERS)})"
+        )
+    return _READERS[version]
+
+
 def open_lerobot(root: str | Path, **kwargs: Any) -> LeRobotV30Source | LeRobotV21Source:
     """Open a LeRobot root, choosing the reader by ``codebase_version`` in meta/info.json."""
     info = read_info(root)
-    version = str(info.get("codebase_version", ""))
-    if version == "v3.0":
-        return LeRobotV30Source(root, **kwargs)
-    if version in ("v2.1", "v2.0"):
-        return LeRobotV21Source(root, **kwargs)
-    raise SourceError(
-        f"{root}: unsupported LeRobot codebase_version {version!r} in meta/info.json "
-        "(supported: v3.0, v2.1, v2.0)"
-    )
+    try:
+        reader = lerobot_reader(info)
+    except SourceError as err:
+        raise SourceError(f"{root}: {err}") from None
+    return reader(root, **kwargs)  # type: ignore[abstract]

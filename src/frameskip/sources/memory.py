@@ -7,13 +7,14 @@ from typing import Any
 
 import numpy as np
 
+from frameskip.validation import check_actions
+
 from .base import (
     ActionTable,
     EpisodeInfo,
     SourceKeyError,
     Trajectory,
     TrajectorySource,
-    as_float_matrix,
     gripper_dims_from_names,
     normalize_gripper_dims,
     select_episode_ids,
@@ -53,7 +54,9 @@ class MemorySource(TrajectorySource):
             raise ValueError(
                 "MemorySource: pass a list of per-episode (T, D) arrays, not one 2-D array"
             )
-        arrays = [as_float_matrix(a, f"MemorySource episode {i}") for i, a in enumerate(actions)]
+        arrays = [
+            check_actions(a, where=f"MemorySource episode {i}") for i, a in enumerate(actions)
+        ]
         if not arrays:
             raise ValueError("MemorySource: the dataset has zero episodes")
         dim = arrays[0].shape[1]
@@ -80,7 +83,7 @@ class MemorySource(TrajectorySource):
         for i in range(n):
             d = {}
             for k, v in (states[i] if states is not None else {}).items():
-                m = as_float_matrix(v, f"MemorySource episode {i} state {k!r}")
+                m = check_actions(v, f"state {k!r}", where=f"MemorySource episode {i}")
                 if m.shape[0] != arrays[i].shape[0]:
                     raise ValueError(
                         f"MemorySource episode {i}: state {k!r} has {m.shape[0]} rows, "
