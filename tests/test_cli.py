@@ -19,7 +19,7 @@ def test_demo_rejects_bad_ratios_and_presets():
     bad = CliRunner().invoke(main, ["demo", "--source", "arrays", "--ratios", "0.2,abc"])
     assert bad.exit_code != 0 and "expected numbers" in bad.output
     bad = CliRunner().invoke(main, ["demo", "--source", "arrays", "--ratios", "1.5"])
-    assert bad.exit_code != 0 and "ratio must be in (0, 1]" in str(bad.exception) + bad.output
+    assert bad.exit_code == 2 and "ratio must be in (0, 1], got 1.5" in bad.output
     bad = CliRunner().invoke(main, ["demo", "--source", "arrays", "--preset", "nope"])
     assert bad.exit_code != 0 and "random" in bad.output
 
@@ -115,3 +115,59 @@ def test_demo_records_metaworld_scores_and_reports(tmp_path, hf_offline):
     assert "2 successful demonstrations of pick-place-v3" in result.output
     assert "VAC: pixels" in result.output and "failures: 0" in result.output
     assert (out / "report" / "index.html").is_file()
+
+
+def _bad_inputs(tmp_path):
+    (tmp_path / "empty").mkdir()
+    corrupt = tmp_path / "corrupt-cache"
+    corrupt.mkdir()
+    (corrupt / "manifest.json").write_text("{broken")
+    files = {
+        "key.yaml": "importance: {alpah: 1}\n",
+        "value.yaml": "importance: {vac_eps: x}\n",
+        "broken.yaml": "importance: {alpha: [1\n",
+        "ann.yaml": "format: other/2\nepisodes: []\n",
+    }
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    return tmp_path
+
+
+@pytest.mark.parametrize(
+    "args, code, message",
+    [
+        (["score", "{tmp}/empty"], 1, "{tmp}/empty has no meta/info.json; expected one of"),
+        (["score", "{tmp}/missing"], 2, "'{tmp}/missing' does not exist"),
+        (["info", "{tmp}/corrupt-cache"], 1, "is corrupt: manifest.json is not JSON"),
+        (["score", "{ds}", "--ratios", "0.2,abc"], 2, "expected numbers like '0.1,0.2,1.0'"),
+        (["score", "{ds}", "--ratios", "0"], 2, "retention ratio must be in (0, 1], got 0.0"),
+        (["score", "{ds}", "--gripper-dims", "x"], 2, "expected integers like '6'"),
+        (["score", "{ds}", "--config", "{tmp}/key.yaml"], 1, "unknown importance key(s) 'alpah'"),
+        (
+            ["score", "{ds}", "--config", "{tmp}/value.yaml"],
+            1,
+            "{tmp}/value.yaml: importance.vac_eps must be a finite number > 0.0, got 'x'\n",
+        ),
+        (
+            ["score", "{ds}", "--config", "{tmp}/broken.yaml"],
+            1,
+            "{tmp}/broken.yaml: cannot parse the configuration: expected ',' or ']'",
+        ),
+        (
+            ["score", "{ds}", "--tpi", "gmm", "--annotations", "{tmp}/ann.yaml"],
+            1,
+            "unsupported annotation format 'other/2'; expected 'frameskip-annotations/1'\n",
+        ),
+        (["score", "{ds}", "--action-key", "nope"], 1, "action key 'nope' is not a feature"),
+        (["score", "{ds}", "--vac", "clip"], 1, "unknown VAC encoder 'clip'; valid: dinov2"),
+        (["inspect", "{tmp}/corrupt-cache", "-e", "0", "--out", "{tmp}/x.png"], 1, "is corrupt"),
+    ],
+)
+def test_bad_input_gives_one_clear_line(lerobot_v30, tmp_path, args, code, message):
+    tmp = _bad_inputs(tmp_path)
+    fill = {"tmp": str(tmp), "ds": str(lerobot_v30)}
+    result = CliRunner().invoke(main, [a.format(**fill) for a in args])
+    assert result.exit_code == code, result.output
+    assert isinstance(result.exception, SystemExit), result.exception  # nothing escaped
+    assert message.format(**fill) in result.output  # the message as written, quotes kept
+    assert "Traceback" not in result.output and "Aborted" not in result.output

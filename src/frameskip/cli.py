@@ -15,28 +15,13 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from frameskip import __version__
+from frameskip.cache import DEFAULT_RATIOS
+from frameskip.cliutils import INTS, RATIOS, FriendlyGroup
 from frameskip.config import PRESETS, FrameSkipConfig, preset
 from frameskip.cues.tpi import PRIORS
 from frameskip.visual.encoders import ENCODERS
 
-DEFAULT_RATIOS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 1.0)
 console = Console()
-
-
-def _parse_ratios(text: str) -> list[float]:
-    try:
-        return [float(x) for x in text.replace(",", " ").split()]
-    except ValueError:
-        raise click.BadParameter(f"expected numbers like '0.1,0.2,1.0', got {text!r}") from None
-
-
-def _parse_dims(text: str | None) -> list[int] | None:
-    if text is None:
-        return None
-    try:
-        return [int(x) for x in text.replace(",", " ").split()]
-    except ValueError:
-        raise click.BadParameter(f"expected integers like '6' or '-1,13', got {text!r}") from None
 
 
 def _load_config(preset_name: str, config_file: str | None, tpi: str | None = None):
@@ -48,17 +33,7 @@ def _load_config(preset_name: str, config_file: str | None, tpi: str | None = No
     return cfg
 
 
-class _Group(click.Group):
-    """Turns the library's ValueError / FileNotFoundError into a one-line CLI error."""
-
-    def invoke(self, ctx: click.Context):
-        try:
-            return super().invoke(ctx)
-        except (ValueError, FileNotFoundError, KeyError) as err:
-            raise click.ClickException(str(err).strip("'\"")) from None
-
-
-@click.group(cls=_Group)
+@click.group(cls=FriendlyGroup)
 @click.version_option(__version__, prog_name="frameskip")
 def main() -> None:
     """Score robot-demonstration frames and keep the informative ones."""
@@ -66,6 +41,7 @@ def main() -> None:
 
 ratios_option = click.option(
     "--ratios",
+    type=RATIOS,
     default=",".join(map(str, DEFAULT_RATIOS)),
     show_default=True,
     help="Retention ratios to precompute (comma separated).",
@@ -106,7 +82,7 @@ def demo(source, out, tasks, demos, vac_spec, seed, ratios, preset_name, config_
     cfg = _load_config(preset_name, config_file)
     out = Path(out)
     if source == "arrays":
-        _synthetic_demo(demos, seed, _parse_ratios(ratios), cfg)
+        _synthetic_demo(demos, seed, ratios, cfg)
         return
     from frameskip.cache import Cache
 
@@ -142,7 +118,7 @@ def demo(source, out, tasks, demos, vac_spec, seed, ratios, preset_name, config_
     cache = Cache.build(
         root,
         config=cfg,
-        ratios=_parse_ratios(ratios),
+        ratios=ratios,
         vac=None if vac_spec == "off" else vac_spec,
         out=out / "cache" / f"{root.parent.name}-{cfg.hash()}-{vac_spec}",
     )
@@ -204,15 +180,14 @@ def _synthetic_demo(n: int, seed: int, ratios: list[float], cfg) -> None:
     )
 
 
-def _open(dataset: str, action_key: str | None, gripper_dims: str | None):
+def _open(dataset: str, action_key: str | None, gripper_dims: list[int] | None):
     from frameskip.sources import open_source
 
-    kwargs = {}
+    kwargs: dict = {}
     if action_key is not None:
         kwargs["action_key"] = action_key
-    dims = _parse_dims(gripper_dims)
-    if dims is not None:
-        kwargs["gripper_dims"] = dims
+    if gripper_dims is not None:
+        kwargs["gripper_dims"] = gripper_dims
     return open_source(dataset, **kwargs)
 
 
@@ -220,6 +195,7 @@ source_options = [
     click.option("--action-key", default=None, help="Action column (default: the format's)."),
     click.option(
         "--gripper-dims",
+        type=INTS,
         default=None,
         help="Gripper action dims, e.g. '6' or '-1' (default: from the dataset's feature names).",
     ),
@@ -334,7 +310,7 @@ def score(
             kwargs = dict(
                 vac=vac,
                 config=cfg,
-                ratios=_parse_ratios(ratios),
+                ratios=ratios,
                 out=out,
                 force=force,
                 annotations=annotations,

@@ -141,15 +141,18 @@ class FrameSkipConfig:
     def load(cls, path: str | Path) -> FrameSkipConfig:
         """Load a YAML (``.yaml``/``.yml``) or JSON file."""
         path = Path(path)
-        text = path.read_text()
-        if path.suffix.lower() in (".yaml", ".yml"):
-            import yaml
-
-            data = yaml.safe_load(text) or {}
-        elif path.suffix.lower() == ".json":
-            data = json.loads(text)
-        else:
+        suffix = path.suffix.lower()
+        if suffix not in (".yaml", ".yml", ".json"):
             raise ValueError(f"{path}: config files must end in .yaml, .yml or .json")
+        text = path.read_text(encoding="utf-8")
+        import yaml
+
+        try:
+            data = json.loads(text) if suffix == ".json" else (yaml.safe_load(text) or {})
+        except (json.JSONDecodeError, yaml.YAMLError) as err:
+            raise ValueError(
+                f"{path}: cannot parse the configuration: {_parse_error(err)}"
+            ) from None
         try:
             return cls.from_dict(data)
         except ValueError as err:
@@ -205,6 +208,15 @@ def resolve_config(config: FrameSkipConfig | str | Mapping[str, Any] | None) -> 
     if isinstance(config, str):
         return preset(config)
     return FrameSkipConfig.from_dict(config)
+
+
+def _parse_error(err: Exception) -> str:
+    """A one-line description of a JSON / YAML parse error, with its line and column."""
+    mark = getattr(err, "problem_mark", None)
+    if mark is not None:  # yaml.MarkedYAMLError
+        problem = getattr(err, "problem", None) or err
+        return f"{problem} (line {mark.line + 1}, column {mark.column + 1})"
+    return str(err)
 
 
 # -- validation helpers ---------------------------------------------------------------------------

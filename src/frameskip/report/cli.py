@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 from pathlib import Path
 
 import click
@@ -11,37 +10,10 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from frameskip.cliutils import RATIOS, friendly
+
 console = Console()
-
-
-def _parse_ratios(text: str | None) -> list[float] | None:
-    if text is None:
-        return None
-    try:
-        values = [float(x) for x in text.replace(",", " ").split()]
-    except ValueError:
-        raise click.BadParameter(f"expected numbers like '0.1,0.2', got {text!r}") from None
-    for value in values:
-        if not 0.0 < value <= 1.0:
-            raise click.BadParameter(f"a retention ratio must be in (0, 1], got {value}")
-    return values or None
-
-
-def _errors_to_click(fn):
-    """Library errors (bad cache, unknown episode, mismatched data) become one-line errors."""
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except (ValueError, FileNotFoundError, KeyError) as err:
-            raise click.ClickException(str(err).strip("'\"")) from None
-        except ImportError as err:
-            raise click.ClickException(
-                f"{err} (the report commands need: pip install 'frameskip[report]')"
-            ) from None
-
-    return wrapper
+REPORT_EXTRA = "the report commands need: pip install 'frameskip[report]'"
 
 
 def _load(path):
@@ -63,6 +35,7 @@ def _progress() -> Progress:
 
 ratios_option = click.option(
     "--ratios",
+    type=RATIOS,
     default=None,
     help="Ratios to show, comma separated (default: the cached ones below 1.0; others are "
     "pruned from the stored scores).",
@@ -105,7 +78,7 @@ thumbnails_option = click.option(
     type=click.Path(dir_okay=False),
     help="Image file (.png, .svg or .pdf).",
 )
-@_errors_to_click
+@friendly(REPORT_EXTRA)
 def inspect_command(
     cache_dir, episode, dataset, ratios, camera, max_thumbnails, thumbnail_ratio, dpi, width, out
 ):
@@ -122,7 +95,7 @@ def inspect_command(
         fig = inspect_figure(
             cache,
             episode,
-            _parse_ratios(ratios),
+            ratios,
             link=link,
             camera=camera,
             thumbnails=max_thumbnails > 0,
@@ -156,7 +129,7 @@ def inspect_command(
 @camera_option
 @thumbnails_option
 @click.option("--dpi", default=90, show_default=True, help="Resolution of the figures.")
-@_errors_to_click
+@friendly(REPORT_EXTRA)
 def report_command(cache_dir, out, dataset, n_episodes, seed, ratios, camera, max_thumbnails, dpi):
     """Write a static HTML report (opens offline): dataset summary, achieved ratios, gap
     lengths, retention per task, cue correlations, failures, one page per sampled episode."""
@@ -180,7 +153,7 @@ def report_command(cache_dir, out, dataset, n_episodes, seed, ratios, camera, ma
             dataset=dataset,
             episodes=None if n_episodes == -1 else n_episodes,
             seed=seed,
-            ratios=_parse_ratios(ratios),
+            ratios=ratios,
             camera=camera,
             thumbnails=max_thumbnails > 0,
             max_thumbnails=max_thumbnails,
@@ -202,14 +175,14 @@ def report_command(cache_dir, out, dataset, n_episodes, seed, ratios, camera, ma
 @click.option(
     "--plot", type=click.Path(dir_okay=False), default=None, help="Save a plot (.png) here."
 )
-@_errors_to_click
+@friendly(REPORT_EXTRA)
 def compare_command(cache_a, cache_b, ratios, per_episode, plot):
     """How much two caches of the same dataset agree: the Jaccard overlap |A∩B| / |A∪B| of
     their retained frames per ratio, pooled over all frames and per episode (two empty
     selections count as 1.0)."""
     from frameskip.report.compare import Comparison, compare_caches
 
-    result = compare_caches(_load(cache_a), _load(cache_b), _parse_ratios(ratios))
+    result = compare_caches(_load(cache_a), _load(cache_b), ratios)
     console.print(f"A: {result.label_a}", highlight=False, soft_wrap=True)
     console.print(f"B: {result.label_b}", highlight=False, soft_wrap=True)
     for note in result.notes:

@@ -1,0 +1,117 @@
+"""What every FrameSkip command shares: parameter types and the one path that turns library
+errors into one-line command-line errors (never a traceback, never ``Aborted!``).
+
+- :data:`RATIOS`: a click type for retention-ratio lists (``0.1,0.2,1.0`` or ``"0.1 0.2"``);
+  each value must be in (0, 1].
+- :data:`INTS`: a click type for integer lists (``6`` or ``-1,13``), e.g. gripper dims.
+- :func:`friendly_errors`: a context manager; :class:`FriendlyGroup` (a click group whose
+  subcommands run inside it) and :func:`friendly` (a decorator for a single command).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+from collections.abc import Callable, Iterator
+from typing import Any, TypeVar
+
+import click
+
+from frameskip.validation import check_ratio
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+class _NumberList(click.ParamType):
+    """Comma- or space-separated numbers; a list or tuple (a default) passes through."""
+
+    def __init__(self, name: str, cast: Callable[[str], Any], example: str) -> None:
+        self.name = name
+        self.cast = cast
+        self.example = example
+
+    def parse(self, value: Any) -> list:
+        if isinstance(value, (list, tuple)):
+            return list(value)
+        return [self.cast(x) for x in str(value).replace(",", " ").split()]
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None):
+        try:
+            values = self.parse(value)
+        except ValueError:
+            self.fail(f"expected {self.name} like {self.example}, got {value!r}", param, ctx)
+        if not values:
+            self.fail(f"expected at least one value like {self.example}", param, ctx)
+        return values
+
+
+class RatioList(_NumberList):
+    """Retention ratios: numbers in (0, 1]."""
+
+    def __init__(self) -> None:
+        super().__init__("numbers", float, "'0.1,0.2,1.0'")
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None):
+        values = super().convert(value, param, ctx)
+        try:
+            return [check_ratio(v) for v in values]
+        except ValueError as err:
+            self.fail(str(err), param, ctx)
+
+
+RATIOS = RatioList()
+INTS = _NumberList("integers", int, "'6' or '-1,13'")
+
+
+def error_message(err: BaseException) -> str:
+    """The message of ``err`` as written: a ``KeyError`` is not quoted, nothing is stripped."""
+    if isinstance(err, KeyError) and len(err.args) == 1 and isinstance(err.args[0], str):
+        return err.args[0]
+    text = str(err)
+    return text if text else type(err).__name__
+
+
+# Errors that mean "bad input or a bad file", reported in one line. OSError covers missing,
+# unreadable and truncated files; EOFError a truncated array (click would print "Aborted!").
+USER_ERRORS: tuple[type[BaseException], ...] = (ValueError, KeyError, OSError, EOFError)
+
+
+@contextlib.contextmanager
+def friendly_errors(hint_for_import: str | None = None) -> Iterator[None]:
+    """Turn the library's input errors into ``click.ClickException`` (exit code 1, one line).
+
+    ``hint_for_import``: appended to an ``ImportError`` (e.g. which extra to install).
+    """
+    try:
+        yield
+    except click.ClickException:
+        raise
+    except USER_ERRORS as err:
+        raise click.ClickException(error_message(err)) from None
+    except ImportError as err:
+        if hint_for_import is None:
+            raise
+        raise click.ClickException(f"{err} ({hint_for_import})") from None
+
+
+class FriendlyGroup(click.Group):
+    """A group whose subcommands report input errors in one line (see :func:`friendly_errors`)."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        with friendly_errors():
+            return super().invoke(ctx)
+
+
+def friendly(hint_for_import: str | None = None) -> Callable[[F], F]:
+    """Decorator: run one command inside :func:`friendly_errors` (for commands that are also
+    invoked on their own, outside a :class:`FriendlyGroup`)."""
+
+    def wrap(fn: F) -> F:
+        @functools.wraps(fn)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            with friendly_errors(hint_for_import):
+                return fn(*args, **kwargs)
+
+        return wrapper  # type: ignore[return-value]
+
+    return wrap

@@ -1,0 +1,100 @@
+import click
+import pytest
+from click.testing import CliRunner
+
+from frameskip.cliutils import INTS, RATIOS, FriendlyGroup, error_message, friendly
+
+
+@click.command()
+@click.option("--ratios", type=RATIOS, default="0.1,1.0")
+@click.option("--dims", type=INTS, default=None)
+def echo(ratios, dims):
+    click.echo(f"{ratios} {dims}")
+
+
+@pytest.mark.parametrize(
+    "args, shown",
+    [
+        ([], "[0.1, 1.0] None"),
+        (["--ratios", "0.2 0.5,1"], "[0.2, 0.5, 1.0] None"),
+        (["--dims", "-1,6"], "[0.1, 1.0] [-1, 6]"),
+    ],
+)
+def test_lists_parse(args, shown):
+    result = CliRunner().invoke(echo, args)
+    assert result.exit_code == 0, result.output
+    assert result.output.strip() == shown
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--ratios", "0.2,x"], "expected numbers like '0.1,0.2,1.0', got '0.2,x'"),
+        (["--ratios", "1.2"], "retention ratio must be in (0, 1], got 1.2"),
+        (["--ratios", " , "], "expected at least one value"),
+        (["--dims", "1.5"], "expected integers like '6' or '-1,13', got '1.5'"),
+    ],
+)
+def test_bad_lists_are_usage_errors(args, message):
+    result = CliRunner().invoke(echo, args)
+    assert result.exit_code == 2 and message in result.output
+
+
+def test_error_message_keeps_the_text_as_written():
+    assert error_message(KeyError("episode 3 of 'cache'")) == "episode 3 of 'cache'"
+    assert error_message(ValueError("name 'x'")) == "name 'x'"
+    assert error_message(KeyError(3)) == "3"
+    assert error_message(EOFError()) == "EOFError"
+
+
+@click.group(cls=FriendlyGroup)
+def group():
+    pass
+
+
+@group.command()
+@click.argument("kind")
+def fail(kind):
+    errors = {
+        "value": ValueError("bad value 'v'"),
+        "key": KeyError("no key 'k'"),
+        "os": PermissionError(13, "Permission denied", "/x"),
+        "eof": EOFError("No data left in file"),
+    }
+    raise errors[kind]
+
+
+@pytest.mark.parametrize(
+    "kind, message",
+    [
+        ("value", "Error: bad value 'v'\n"),
+        ("key", "Error: no key 'k'\n"),
+        ("os", "Error: [Errno 13] Permission denied: '/x'\n"),
+        ("eof", "Error: No data left in file\n"),
+    ],
+)
+def test_a_group_reports_input_errors_in_one_line(kind, message):
+    result = CliRunner().invoke(group, ["fail", kind])
+    assert result.exit_code == 1 and isinstance(result.exception, SystemExit)
+    assert result.output == message
+
+
+def test_programming_errors_are_not_hidden():
+    @click.command()
+    @friendly()
+    def broken():
+        raise TypeError("a bug")
+
+    result = CliRunner().invoke(broken, [])
+    assert isinstance(result.exception, TypeError)
+
+
+def test_import_errors_get_the_hint():
+    @click.command()
+    @friendly("pip install 'frameskip[report]'")
+    def needs_extra():
+        raise ImportError("No module named 'matplotlib'")
+
+    result = CliRunner().invoke(needs_extra, [])
+    assert result.exit_code == 1
+    assert "No module named 'matplotlib' (pip install 'frameskip[report]')" in result.output
