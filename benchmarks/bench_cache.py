@@ -26,8 +26,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from frameskip.cache import Cache
-from frameskip.testing import write_lerobot_v30_dataset
-from frameskip.testing import make_set
+from frameskip.testing import make_set, write_lerobot_v30_dataset
 
 RATIOS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 1.0)
 

@@ -18,7 +18,7 @@ def load_bench():
 
 def test_reference_agrees_with_library():
     bench = load_bench()
-    data = make_set(12, min_len=20, max_len=120, seed=5)
+    data = make_set(12, min_len=24, max_len=120, seed=5)
     result = frameskip.score_and_prune_batch(
         data.actions, data.lengths, bench.RATIOS, gripper_dims=[6]
     )

@@ -2,7 +2,7 @@
 benchmarks. Not part of the method: nothing in ``frameskip`` outside this package imports it,
 except the ``frameskip demo`` command.
 
-* :mod:`frameskip.testing.trajectories` — numpy-only synthetic pick-and-place trajectories.
+* :mod:`frameskip.testing.trajectories` — the same episodes laid out flat (``make_set``).
 * :mod:`frameskip.testing.datasets` — LeRobot v3.0 / v2.1 and robomimic HDF5 writers, and a
   LeRobot dataset with a camera made by the real ``lerobot`` package.
 """
@@ -22,7 +22,7 @@ from frameskip.testing.datasets import (
     write_lerobot_v30_dataset,
     write_robomimic_hdf5,
 )
-from frameskip.testing.trajectories import SyntheticSet, make_set, make_trajectory
+from frameskip.testing.trajectories import SyntheticSet, make_set
 
 __all__ = [
     "ACTION_NAMES",
@@ -36,7 +36,6 @@ __all__ = [
     "make_lerobot_demo_dataset",
     "make_pick_place_trajectories",
     "make_set",
-    "make_trajectory",
     "render_top_down",
     "write_lerobot_v21_dataset",
     "write_lerobot_v30_dataset",

@@ -72,10 +72,18 @@ def _hold(a: np.ndarray, n: int, rng: np.random.Generator, jitter: float) -> np.
     return a[None, :] + walk
 
 
+MIN_LENGTH = 24
+"""The shortest episode ``lengths`` may ask for (every phase keeps at least two frames)."""
+_LONGEST_SECONDS = 8.9  # the sum of the phases' longest durations below
+
+
 def make_pick_place_trajectories(
-    n_episodes: int = 8, seed: int = 0, fps: float = 10
+    n_episodes: int = 8,
+    seed: int = 0,
+    fps: float = 10,
+    lengths: Sequence[int] | None = None,
 ) -> list[dict[str, Any]]:
-    """Scripted pick-and-place episodes, deterministic in ``(n_episodes, seed, fps)``.
+    """Scripted pick-and-place episodes, deterministic in ``(n_episodes, seed, fps, lengths)``.
 
     Each dict holds ``actions`` (T, 7) float32, ``state`` (T, 7) float32, ``task``
     (str), ``phase`` (T,) int8 indices into ``PHASES``, ``object_xyz`` (T, 3) and
@@ -83,17 +91,29 @@ def make_pick_place_trajectories(
     Phase order: smooth reach above the cube, a hesitation (near-still wander),
     descend, grasp (gripper command flips 0 -> 1), lift and transport, place,
     release (1 -> 0), retreat.
+
+    ``lengths`` (one per episode, each >= ``MIN_LENGTH``) fixes every episode's frame count
+    instead: the motion is recorded at the frame rate that fits and resampled in time to
+    exactly that many frames (``fps`` is then ignored).
     """
     if n_episodes < 1:
         raise ValueError("n_episodes must be >= 1")
+    if lengths is not None:
+        lengths = [int(n) for n in lengths]
+        if len(lengths) != n_episodes or min(lengths) < MIN_LENGTH:
+            raise ValueError(
+                f"lengths must give {n_episodes} episode lengths of at least {MIN_LENGTH} "
+                f"frames, got {lengths[:10]}"
+            )
     root_rng = np.random.default_rng(seed)
     seeds = root_rng.integers(0, 2**63 - 1, size=n_episodes)
     out = []
     for k in range(n_episodes):
         rng = np.random.default_rng(int(seeds[k]))
+        rate = fps if lengths is None else lengths[k] / _LONGEST_SECONDS
 
-        def frames(lo: float, hi: float, rng: np.random.Generator = rng) -> int:
-            return max(2, int(round(rng.uniform(lo, hi) * fps)))
+        def frames(lo: float, hi: float, rng: np.random.Generator = rng, rate=rate) -> int:
+            return max(2, int(round(rng.uniform(lo, hi) * rate)))
 
         start = np.array([rng.normal(0, 0.03), rng.normal(0, 0.03), 0.30])
         obj = np.array([*rng.uniform(-0.18, 0.18, size=2), 0.02])
@@ -134,6 +154,8 @@ def make_pick_place_trajectories(
             [np.full(len(s[1]), PHASES.index(s[0]), dtype=np.int8) for s in segs]
         )
         grip_cmd = np.concatenate([np.full(len(s[1]), s[2]) for s in segs])
+        if lengths is not None:
+            p, phase, grip_cmd = _resample(p, phase, grip_cmd, lengths[k])
         t_len = p.shape[0]
 
         # Orientation: yaw turns toward the cube during the reach, roll/pitch stay level.
@@ -184,6 +206,16 @@ def make_pick_place_trajectories(
             }
         )
     return out
+
+
+def _resample(p: np.ndarray, phase: np.ndarray, grip: np.ndarray, n: int):
+    """Positions (linearly), phases and gripper commands (nearest) at ``n`` evenly spaced
+    times over the same motion."""
+    t = np.linspace(0, p.shape[0] - 1, n)
+    src = np.arange(p.shape[0])
+    nearest = np.rint(t).astype(np.int64)
+    moved = np.stack([np.interp(t, src, p[:, j]) for j in range(p.shape[1])], axis=1)
+    return moved, phase[nearest], grip[nearest]
 
 
 def render_top_down(episode: Mapping[str, Any], image_size: int = 64) -> np.ndarray:

@@ -1,8 +1,9 @@
-"""Synthetic pick-and-place trajectories for the demo, tests and benchmarks (numpy only).
+"""Synthetic trajectories laid out flat for the batch API, the demo and benchmarks.
 
-Each trajectory is a reach with a hesitation, a grasp (gripper flips 0 -> 1), a transport
-and a release (1 -> 0), then a short retreat, with small noise: mostly smooth motion with a
-few decisive frames, as in real teleoperated demonstrations.
+:func:`make_set` draws trajectory lengths and takes the actions of
+:func:`frameskip.testing.make_pick_place_trajectories` (the one synthetic generator: a reach
+with a hesitation, a grasp, a transport, a release and a retreat, with small noise), so the
+arrays benchmarks time and the datasets tests write are the same kind of demonstration.
 """
 
 from __future__ import annotations
@@ -11,11 +12,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from frameskip.testing.datasets import MIN_LENGTH, make_pick_place_trajectories
+
 
 @dataclass(frozen=True)
 class SyntheticSet:
-    """Trajectories concatenated: ``actions`` (N, 7) with the gripper last, ``lengths`` (E,),
-    and the frames of each trajectory's grasp and release, ``events`` (E, 2)."""
+    """Trajectories concatenated: ``actions`` (N, 7) float64 with the gripper command last,
+    ``lengths`` (E,), and the frames of each trajectory's grasp (gripper 0 -> 1) and release
+    (1 -> 0), ``events`` (E, 2)."""
 
     actions: np.ndarray
     lengths: np.ndarray
@@ -28,44 +32,29 @@ class SyntheticSet:
         return self.actions[start : start + int(self.lengths[i])]
 
 
-def make_trajectory(length: int, rng: np.random.Generator) -> tuple[np.ndarray, int, int]:
-    """One (T, 7) pick-and-place action sequence plus its grasp and release frames."""
-    if length < 12:
-        raise ValueError(f"synthetic trajectories need at least 12 frames, got {length}")
-    grasp = int(length * rng.uniform(0.3, 0.45))
-    release = int(length * rng.uniform(0.65, 0.8))
-    t = np.arange(length)
-    # Velocity-like xyz deltas: a smooth bump per phase, near zero while grasping/releasing.
-    phase_edges = [0, grasp - 2, grasp + 2, release - 2, release + 2, length]
-    xyz = np.zeros((length, 3))
-    for lo, hi, amp in zip(phase_edges[:-1], phase_edges[1:], (1.0, 0.05, 0.8, 0.05, 0.5)):
-        if hi <= lo:
-            continue
-        u = (t[lo:hi] - lo) / max(hi - lo - 1, 1)
-        xyz[lo:hi] = amp * np.sin(np.pi * u)[:, None] * rng.uniform(-1, 1, size=3)
-    # A hesitation in the approach: the operator pauses, then corrects.
-    pause = int(grasp * rng.uniform(0.4, 0.7))
-    xyz[pause : pause + max(2, length // 20)] *= 0.05
-    rot = 0.05 * np.cumsum(rng.normal(size=(length, 3)), axis=0) / np.sqrt(length)
-    noise = rng.normal(scale=0.01, size=(length, 6))
-    gripper = ((t >= grasp) & (t < release)).astype(np.float64)
-    actions = np.concatenate([xyz + noise[:, :3], rot + noise[:, 3:], gripper[:, None]], axis=1)
-    return actions, grasp, release
+def gripper_events(gripper: np.ndarray) -> tuple[int, int]:
+    """(grasp, release): the first frame the command is 1, the first 0 after it."""
+    closed = np.flatnonzero(gripper > 0.5)
+    if closed.size == 0 or closed[-1] + 1 >= gripper.size:
+        raise ValueError("the gripper command never closes and reopens")
+    return int(closed[0]), int(closed[-1]) + 1
 
 
 def make_set(
     n_trajectories: int = 16, min_len: int = 60, max_len: int = 400, seed: int = 0
 ) -> SyntheticSet:
-    """``n_trajectories`` trajectories with lengths uniform in [min_len, max_len]."""
-    rng = np.random.default_rng(seed)
-    lengths = rng.integers(min_len, max_len + 1, size=n_trajectories)
-    parts, events = [], []
-    for length in lengths:
-        actions, grasp, release = make_trajectory(int(length), rng)
-        parts.append(actions)
-        events.append((grasp, release))
+    """``n_trajectories`` pick-and-place trajectories with lengths uniform in
+    [min_len, max_len] (``min_len`` >= 24), deterministic in the arguments."""
+    if min_len < MIN_LENGTH or max_len < min_len:
+        raise ValueError(
+            f"synthetic trajectories need at least {MIN_LENGTH} frames and "
+            f"min_len <= max_len, got {min_len}..{max_len}"
+        )
+    lengths = np.random.default_rng(seed).integers(min_len, max_len + 1, size=n_trajectories)
+    episodes = make_pick_place_trajectories(n_trajectories, seed, lengths=lengths.tolist())
+    actions = [np.asarray(ep["actions"], dtype=np.float64) for ep in episodes]
     return SyntheticSet(
-        actions=np.concatenate(parts),
+        actions=np.concatenate(actions),
         lengths=lengths.astype(np.int64),
-        events=np.asarray(events, dtype=np.int64),
+        events=np.asarray([gripper_events(a[:, 6]) for a in actions], dtype=np.int64),
     )
