@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from frameskip.config import FrameSkipConfig, ImportanceConfig, resolve_config
-from frameskip.cues.avi import action_change, action_scale, lookahead_mean_variance
+from frameskip.cues.avi import action_change, action_scale, avi
 from frameskip.cues.gripper import gripper_signal
 from frameskip.cues.tpi import ProgressPrior, prior_from_config, tpi_raw
 from frameskip.cues.vac import sample_frames, vac_from_features
@@ -96,8 +96,9 @@ def score_batch(
         actions = actions / scale
 
     change, raw_change = action_change(actions, segments)
-    variance = lookahead_mean_variance(actions, segments, cfg.avi_window, change=raw_change)
-    avi_raw = change + cfg.avi_lambda * variance
+    avi_raw = avi(
+        actions, segments, k=cfg.avi_window, lam=cfg.avi_lambda, changes=(change, raw_change)
+    )
     avi_n = segments.minmax(avi_raw, UNIFORM)
 
     if vac_raw is None:

@@ -104,9 +104,11 @@ def avi(
     *,
     k: int = 3,
     lam: float = 0.1,
-    change: np.ndarray | None = None,
+    changes: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
-    """Raw (unnormalised) AVI per frame: (N,). ``change`` is the padded action change, if known."""
-    if change is None:
-        change, _ = action_change(actions, segments)
-    return change + lam * lookahead_mean_variance(actions, segments, k)
+    """Raw (unnormalised) AVI per frame: (N,).
+
+    ``changes`` is the ``(padded, raw)`` pair of :func:`action_change` when already computed.
+    """
+    padded, raw = action_change(actions, segments) if changes is None else changes
+    return padded + lam * lookahead_mean_variance(actions, segments, k, change=raw)

@@ -212,96 +212,20 @@ def episode_figure(
 
     ax = fig.add_subplot(grid[0])
     ax.set_gid("scores")
-    notes = dict(view.cue_notes or {})
-    handles = []
-    for cue in ("avi", "vac", "tpi"):
-        label = CUE_LABELS[cue] + (f" ({notes[cue]})" if cue in notes else "")
-        faint = cue in notes
-        (line,) = ax.plot(
-            x,
-            np.asarray(getattr(view.scores, cue), dtype=np.float64),
-            color=COLORS[cue],
-            lw=1.3,
-            alpha=0.45 if faint else 0.95,
-            ls="--" if cue == "tpi" else "-",
-            label=label,
-            gid=f"cue-{cue}",
-        )
-        handles.append(line)
-    combined = np.asarray(view.scores.combined, dtype=np.float64)
-    top = float(combined.max()) if combined.size else 0.0
-    (line,) = ax.plot(
-        x,
-        combined / top if top > 0 else combined,
-        color=COLORS["combined"],
-        lw=2.0,
-        label="combined (÷ max)",
-        gid="cue-combined",
-    )
-    handles.append(line)
+    handles = _draw_cues(ax, view, x)
     ax.set_ylim(-0.05, 1.12)
     ax.set_ylabel("score")
     ax.grid(alpha=0.25, lw=0.6)
     ax.tick_params(labelbottom=False)
     strip = fig.add_subplot(grid[1], sharex=ax)
     strip.set_gid("contact")
-    if view.gripper_command is not None:
-        values = np.asarray(view.gripper_command, dtype=np.float64)
-        lo, hi = float(values.min()), float(values.max())
-        values = (values - lo) / (hi - lo) if hi > lo else np.zeros_like(values)
-        strip.imshow(
-            values[None, :],
-            aspect="auto",
-            cmap="Greys",
-            vmin=0,
-            vmax=1.25,
-            interpolation="nearest",
-            extent=(-0.5, t_len - 0.5, 0, 1),
-        )
-        strip.set_ylabel("gripper\ncommand", rotation=0, ha="right", va="center", fontsize=8)
-    else:
-        g = np.asarray(view.scores.gripper, dtype=np.float64)
-        strip.imshow(
-            g[None, :],
-            aspect="auto",
-            cmap="Reds",
-            vmin=0,
-            vmax=max(1e-9, float(g.max()) if g.size else 1.0),
-            interpolation="nearest",
-            extent=(-0.5, t_len - 0.5, 0, 1),
-        )
-        strip.set_ylabel("gripper\nchange", rotation=0, ha="right", va="center", fontsize=8)
+    _draw_contact(strip, view)
     strip.set_yticks([])
     strip.tick_params(labelbottom=False)
 
     rows = fig.add_subplot(grid[2], sharex=ax)
     rows.set_gid("retained")
-    forced = set(view.forced.tolist())
-    first = True
-    for y, ratio in enumerate(ratios):
-        kept = np.asarray(view.retained[ratio], dtype=np.int64)
-        is_forced = np.fromiter((t in forced for t in kept.tolist()), bool, kept.size)
-        rows.scatter(
-            kept[~is_forced],
-            np.full(int((~is_forced).sum()), y),
-            marker="|",
-            s=150,
-            linewidths=1.5,
-            color=COLORS["kept"],
-            label="kept" if first else None,
-            gid=f"kept-{ratio:g}",
-        )
-        rows.scatter(
-            kept[is_forced],
-            np.full(int(is_forced.sum()), y),
-            marker="|",
-            s=190,
-            linewidths=2.6,
-            color=COLORS["forced"],
-            label="forced keep" if first else None,
-            gid=f"forced-{ratio:g}",
-        )
-        first = False
+    _draw_retained(rows, view, ratios)
     rows.set_yticks(range(n_rows))
     rows.set_yticklabels(
         [_ratio_label(r, view.retained[r].size, t_len) for r in ratios], fontsize=8
@@ -336,16 +260,7 @@ def episode_figure(
         columnspacing=1.4,
     )
 
-    title = f"Episode {view.episode}  ·  {t_len} frames"
-    if view.fps:
-        title += f" ({t_len / float(view.fps):.1f} s)"
-    if view.task:
-        title += f"  ·  task: {view.task}"
-    subtitle = []
-    if view.preset:
-        subtitle.append(f"preset {view.preset}")
-    subtitle.append(f"{len(view.forced)} forced keeps, {len(view.transitions)} gripper transitions")
-    fig.suptitle(title + "\n" + "  ·  ".join(subtitle), fontsize=10, linespacing=1.5)
+    fig.suptitle(_title(view), fontsize=10, linespacing=1.5)
 
     if has_thumbs:
         _draw_thumbnails(fig, grid[3], rows, thumbnails, view)
@@ -355,6 +270,113 @@ def episode_figure(
         nax.axis("off")
         nax.text(0.5, 0.5, note, ha="center", va="center", fontsize=8, color="#555555")
     return fig
+
+
+def _draw_cues(ax, view: EpisodeView, x: np.ndarray) -> list:
+    """The cue curves and the combined score (scaled to its maximum); their legend handles."""
+    notes = dict(view.cue_notes or {})
+    handles = []
+    for cue in ("avi", "vac", "tpi"):
+        label = CUE_LABELS[cue] + (f" ({notes[cue]})" if cue in notes else "")
+        faint = cue in notes
+        (line,) = ax.plot(
+            x,
+            np.asarray(getattr(view.scores, cue), dtype=np.float64),
+            color=COLORS[cue],
+            lw=1.3,
+            alpha=0.45 if faint else 0.95,
+            ls="--" if cue == "tpi" else "-",
+            label=label,
+            gid=f"cue-{cue}",
+        )
+        handles.append(line)
+    combined = np.asarray(view.scores.combined, dtype=np.float64)
+    top = float(combined.max()) if combined.size else 0.0
+    (line,) = ax.plot(
+        x,
+        combined / top if top > 0 else combined,
+        color=COLORS["combined"],
+        lw=2.0,
+        label="combined (÷ max)",
+        gid="cue-combined",
+    )
+    handles.append(line)
+    return handles
+
+
+def _draw_contact(strip, view: EpisodeView) -> None:
+    """The gripper command from the dataset when known, else the gripper change g(t)."""
+    t_len = view.length
+    if view.gripper_command is not None:
+        values = np.asarray(view.gripper_command, dtype=np.float64)
+        lo, hi = float(values.min()), float(values.max())
+        values = (values - lo) / (hi - lo) if hi > lo else np.zeros_like(values)
+        strip.imshow(
+            values[None, :],
+            aspect="auto",
+            cmap="Greys",
+            vmin=0,
+            vmax=1.25,
+            interpolation="nearest",
+            extent=(-0.5, t_len - 0.5, 0, 1),
+        )
+        strip.set_ylabel("gripper\ncommand", rotation=0, ha="right", va="center", fontsize=8)
+    else:
+        g = np.asarray(view.scores.gripper, dtype=np.float64)
+        strip.imshow(
+            g[None, :],
+            aspect="auto",
+            cmap="Reds",
+            vmin=0,
+            vmax=max(1e-9, float(g.max()) if g.size else 1.0),
+            interpolation="nearest",
+            extent=(-0.5, t_len - 0.5, 0, 1),
+        )
+        strip.set_ylabel("gripper\nchange", rotation=0, ha="right", va="center", fontsize=8)
+
+
+def _draw_retained(rows, view: EpisodeView, ratios: list[float]) -> None:
+    """One row of marks per ratio; forced keeps in their own colour."""
+    forced = set(view.forced.tolist())
+    first = True
+    for y, ratio in enumerate(ratios):
+        kept = np.asarray(view.retained[ratio], dtype=np.int64)
+        is_forced = np.fromiter((t in forced for t in kept.tolist()), bool, kept.size)
+        rows.scatter(
+            kept[~is_forced],
+            np.full(int((~is_forced).sum()), y),
+            marker="|",
+            s=150,
+            linewidths=1.5,
+            color=COLORS["kept"],
+            label="kept" if first else None,
+            gid=f"kept-{ratio:g}",
+        )
+        rows.scatter(
+            kept[is_forced],
+            np.full(int(is_forced.sum()), y),
+            marker="|",
+            s=190,
+            linewidths=2.6,
+            color=COLORS["forced"],
+            label="forced keep" if first else None,
+            gid=f"forced-{ratio:g}",
+        )
+        first = False
+
+
+def _title(view: EpisodeView) -> str:
+    t_len = view.length
+    title = f"Episode {view.episode}  ·  {t_len} frames"
+    if view.fps:
+        title += f" ({t_len / float(view.fps):.1f} s)"
+    if view.task:
+        title += f"  ·  task: {view.task}"
+    subtitle = []
+    if view.preset:
+        subtitle.append(f"preset {view.preset}")
+    subtitle.append(f"{len(view.forced)} forced keeps, {len(view.transitions)} gripper transitions")
+    return title + "\n" + "  ·  ".join(subtitle)
 
 
 def _draw_thumbnails(fig, cell, rows_ax, thumbs: Thumbnails, view: EpisodeView) -> None:

@@ -68,6 +68,19 @@ def _json_attr(attrs: Any, key: str) -> dict | None:
     return val if isinstance(val, dict) else None
 
 
+def _task_and_rate(attrs: Any) -> tuple[str | None, float | None, dict]:
+    """The task (LIBERO ``problem_info.language_instruction``), the control rate (robomimic
+    ``env_args.env_kwargs.control_freq``) and the parsed ``env_args``, when present."""
+    problem = _json_attr(attrs, "problem_info") or {}
+    task = problem.get("language_instruction")
+    if isinstance(task, (list, tuple)):
+        task = " ".join(str(t) for t in task)
+    env_args = _json_attr(attrs, "env_args") or {}
+    freq = (env_args.get("env_kwargs") or {}).get("control_freq")
+    fps = float(freq) if isinstance(freq, (int, float)) else None
+    return (str(task) if task else None), fps, env_args
+
+
 class HDF5Source(TrajectorySource):
     """Episodes of a robomimic / LIBERO HDF5 file (one demo group per episode)."""
 
@@ -100,50 +113,10 @@ class HDF5Source(TrajectorySource):
                     "data/demo_N/actions"
                 )
             data = fh["data"]
-            demos = []
-            for name in data.keys():
-                m = _DEMO_RE.match(name)
-                if m:
-                    demos.append((int(m.group(1)), name))
-                else:
-                    logger.debug("%s: ignoring non-demo group data/%s", self.root, name)
-            demos.sort()
-            if not demos:
-                raise SourceError(f"{self.root}: the dataset has zero episodes (no data/demo_N)")
+            demos = self._demo_groups(data)
             self._names = [name for _, name in demos]
             self._ids = np.asarray([n for n, _ in demos], dtype=np.int64)
-            lengths = []
-            dim = None
-            for name in self._names:
-                grp = data[name]
-                ds = grp.get(action_key)
-                if ds is None or not isinstance(ds, h5py.Dataset):
-                    raise SourceKeyError(
-                        f"{self.root}: data/{name} has no dataset {action_key!r}; available "
-                        f"keys: {', '.join(sorted(grp.keys()))}"
-                    )
-                if ds.ndim not in (1, 2):
-                    raise SourceError(
-                        f"{self.root}: data/{name}/{action_key} has shape {ds.shape}; "
-                        "expected (T, D)"
-                    )
-                d = 1 if ds.ndim == 1 else int(ds.shape[1])
-                if dim is None:
-                    dim = d
-                elif d != dim:
-                    raise SourceError(
-                        f"{self.root}: data/{name}/{action_key} has D={d}, earlier demos D={dim}"
-                    )
-                n = int(ds.shape[0])
-                if "num_samples" in grp.attrs and int(grp.attrs["num_samples"]) != n:
-                    raise SourceError(
-                        f"episode {int(self._ids[len(lengths)])} ({self.root}: data/{name}): "
-                        f"attribute num_samples={int(grp.attrs['num_samples'])} disagrees "
-                        f"with {n} rows in {action_key}"
-                    )
-                lengths.append(n)
-            self.action_dim = int(dim)
-            self._lengths = np.asarray(lengths, dtype=np.int64)
+            self._lengths, self.action_dim = self._action_shapes(data)
             self._from = np.zeros(self._ids.size, dtype=np.int64)
             np.cumsum(self._lengths[:-1], out=self._from[1:])
 
@@ -157,15 +130,7 @@ class HDF5Source(TrajectorySource):
             self.camera_keys = tuple(cams)
             for k in self.state_keys:
                 self._resolve(first, k)
-
-            problem = _json_attr(data.attrs, "problem_info") or {}
-            task = problem.get("language_instruction")
-            if isinstance(task, (list, tuple)):
-                task = " ".join(str(t) for t in task)
-            self._task = str(task) if task else None
-            env_args = _json_attr(data.attrs, "env_args") or {}
-            freq = (env_args.get("env_kwargs") or {}).get("control_freq")
-            self.fps = float(freq) if isinstance(freq, (int, float)) else None
+            self._task, self.fps, env_args = _task_and_rate(data.attrs)
         self.env_args = env_args
         self.action_names = None
         dims = -1 if gripper_dims is None else gripper_dims
@@ -175,6 +140,50 @@ class HDF5Source(TrajectorySource):
             EpisodeInfo(int(e), int(n), int(g), self._task)
             for e, n, g in zip(self._ids, self._lengths, self._from, strict=True)
         ]
+
+    def _demo_groups(self, data) -> list[tuple[int, str]]:
+        """``(N, "demo_N")`` for every demo group, sorted by N."""
+        demos = []
+        for name in data.keys():
+            m = _DEMO_RE.match(name)
+            if m:
+                demos.append((int(m.group(1)), name))
+            else:
+                logger.debug("%s: ignoring non-demo group data/%s", self.root, name)
+        if not demos:
+            raise SourceError(f"{self.root}: the dataset has zero episodes (no data/demo_N)")
+        return sorted(demos)
+
+    def _action_shapes(self, data) -> tuple[np.ndarray, int]:
+        """Per-demo lengths (E,) and the common action width D, checked."""
+        h5py = _h5py()
+        lengths, dim = [], None
+        for i, name in enumerate(self._names):
+            grp = data[name]
+            ds = grp.get(self.action_key)
+            where = f"{self.root}: data/{name}"
+            if ds is None or not isinstance(ds, h5py.Dataset):
+                raise SourceKeyError(
+                    f"{where} has no dataset {self.action_key!r}; available "
+                    f"keys: {', '.join(sorted(grp.keys()))}"
+                )
+            if ds.ndim not in (1, 2):
+                raise SourceError(
+                    f"{where}/{self.action_key} has shape {ds.shape}; expected (T, D)"
+                )
+            d = 1 if ds.ndim == 1 else int(ds.shape[1])
+            if dim is not None and d != dim:
+                raise SourceError(f"{where}/{self.action_key} has D={d}, earlier demos D={dim}")
+            dim = d
+            n = int(ds.shape[0])
+            if "num_samples" in grp.attrs and int(grp.attrs["num_samples"]) != n:
+                raise SourceError(
+                    f"episode {int(self._ids[i])} ({where}): attribute "
+                    f"num_samples={int(grp.attrs['num_samples'])} disagrees with {n} rows in "
+                    f"{self.action_key}"
+                )
+            lengths.append(n)
+        return np.asarray(lengths, dtype=np.int64), int(dim)  # type: ignore[arg-type]
 
     def _resolve(self, grp: Any, key: str) -> Any:
         """``obs/<key>`` if it exists, else ``<key>`` directly under the demo group."""

@@ -25,6 +25,7 @@ import logging
 import re
 import time
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -132,7 +133,7 @@ def _to_matrix(col, name: str, width: int | None, where: str) -> np.ndarray:
 
     No Python loop over rows: each chunk's child values are viewed through numpy.
     """
-    pa, pc, _, _ = _pa()
+    pa, _, _, _ = _pa()
     t = col.type
     # list views exist from pyarrow 16 on; look the predicates up by name
     is_list = any(
@@ -155,24 +156,7 @@ def _to_matrix(col, name: str, width: int | None, where: str) -> np.ndarray:
         if is_scalar:
             vals = chunk.to_numpy(zero_copy_only=False).reshape(m, 1)
         else:
-            if is_list:
-                lens = pc.list_value_length(chunk).to_numpy(zero_copy_only=False)
-                bad = np.flatnonzero(lens != lens[0])
-                if bad.size:
-                    raise SourceError(
-                        f"{where}: column {name!r} is ragged: row {pos + int(bad[0])} has "
-                        f"{int(lens[bad[0]])} values, row {pos} has {int(lens[0])}"
-                    )
-            child = chunk.flatten()
-            if not (
-                pa.types.is_integer(child.type)
-                or pa.types.is_floating(child.type)
-                or pa.types.is_boolean(child.type)
-            ):
-                raise SourceError(
-                    f"{where}: column {name!r} has unsupported element type {child.type}"
-                )
-            vals = child.to_numpy(zero_copy_only=False).reshape(m, -1)
+            vals = _list_chunk_values(chunk, is_list, name, where, pos)
         if out is None:
             out = np.empty((n, vals.shape[1]), dtype=np.float64)
         elif vals.shape[1] != out.shape[1]:
@@ -189,6 +173,24 @@ def _to_matrix(col, name: str, width: int | None, where: str) -> np.ndarray:
             f"declares shape [{width}]"
         )
     return out
+
+
+def _list_chunk_values(chunk, is_list: bool, name: str, where: str, pos: int) -> np.ndarray:
+    """The ``(m, w)`` values of one chunk of a (fixed-size) list column; rows start at ``pos``."""
+    pa, pc, _, _ = _pa()
+    if is_list:
+        lens = pc.list_value_length(chunk).to_numpy(zero_copy_only=False)
+        bad = np.flatnonzero(lens != lens[0])
+        if bad.size:
+            raise SourceError(
+                f"{where}: column {name!r} is ragged: row {pos + int(bad[0])} has "
+                f"{int(lens[bad[0]])} values, row {pos} has {int(lens[0])}"
+            )
+    child = chunk.flatten()
+    t = child.type
+    if not (pa.types.is_integer(t) or pa.types.is_floating(t) or pa.types.is_boolean(t)):
+        raise SourceError(f"{where}: column {name!r} has unsupported element type {t}")
+    return child.to_numpy(zero_copy_only=False).reshape(len(chunk), -1)
 
 
 def _to_int(col, name: str, where: str) -> np.ndarray:
@@ -245,6 +247,18 @@ def _parquet_schema_names(path: Path) -> list[str]:
 
 
 # --------------------------------------------------------------------------- sources
+
+
+@dataclass(frozen=True)
+class _EpisodeMeta:
+    """Per-episode metadata sorted by id: ``ids``, ``lengths``, ``global_from`` (E,) int64,
+    ``tasks`` (E,) and, for v3.0, ``file_key`` (E, 2) (chunk, file) of each episode's data."""
+
+    ids: np.ndarray
+    lengths: np.ndarray
+    global_from: np.ndarray
+    tasks: list[str | None]
+    file_key: np.ndarray | None = None
 
 
 class _LeRobotSource(TrajectorySource):
@@ -308,7 +322,9 @@ class _LeRobotSource(TrajectorySource):
                 gripper_dims, self.action_dim, str(self.root)
             )
 
-        self._load_episode_meta()
+        meta = self._load_episode_meta()
+        self._ids, self._lengths, self._from = meta.ids, meta.lengths, meta.global_from
+        self._tasks, self._file_key = meta.tasks, meta.file_key
         if self._ids.size == 0:
             raise SourceError(f"{self.root}: the dataset has zero episodes")
         if np.any(self._ids[1:] == self._ids[:-1]):
@@ -332,8 +348,8 @@ class _LeRobotSource(TrajectorySource):
     # ---- hooks for subclasses
 
     @abc.abstractmethod
-    def _load_episode_meta(self) -> None:
-        """Set ``_ids``, ``_lengths``, ``_from`` (sorted int64 arrays) and ``_tasks``."""
+    def _load_episode_meta(self) -> _EpisodeMeta:
+        """The episode metadata, sorted by episode id."""
 
     @abc.abstractmethod
     def _file_groups(self, sel: np.ndarray) -> list[tuple[list[Path], np.ndarray, bool]]:
@@ -500,8 +516,8 @@ class LeRobotV30Source(_LeRobotSource):
     format = "lerobot-v3.0"
     _versions = ("v3.0",)
 
-    def _load_episode_meta(self) -> None:
-        pa, _, _, pq = _pa()
+    def _episode_meta_files(self) -> list[Path]:
+        """``meta/episodes/chunk-*/file-*.parquet`` in chunk, file order."""
         meta_dir = self.root / "meta" / "episodes"
         pattern = re.compile(r"chunk-(\d+)/file-(\d+)\.parquet$")
         found = []
@@ -516,6 +532,11 @@ class LeRobotV30Source(_LeRobotSource):
                 f"{self.root}: no episode metadata under {meta_dir} "
                 "(expected meta/episodes/chunk-XXX/file-XXX.parquet)"
             )
+        return [p for _, _, p in sorted(found)]
+
+    def _load_episode_meta(self) -> _EpisodeMeta:
+        pa, _, _, pq = _pa()
+        meta_dir = self.root / "meta" / "episodes"
         wanted = [
             "episode_index",
             "length",
@@ -526,7 +547,7 @@ class LeRobotV30Source(_LeRobotSource):
             "data/file_index",
         ]
         tables = []
-        for _, _, p in sorted(found):
+        for p in self._episode_meta_files():
             names = _parquet_schema_names(p)
             for req in ("episode_index", "length"):
                 if req not in names:
@@ -546,20 +567,7 @@ class LeRobotV30Source(_LeRobotSource):
         if np.any(lengths < 0):
             e = int(ids[np.flatnonzero(lengths < 0)[0]])
             raise SourceError(f"episode {e}: negative length in {where}")
-        if "dataset_from_index" in meta.column_names:
-            gfrom = _to_int(meta["dataset_from_index"], "dataset_from_index", where)[order]
-            if "dataset_to_index" in meta.column_names:
-                gto = _to_int(meta["dataset_to_index"], "dataset_to_index", where)[order]
-                bad = np.flatnonzero(gto - gfrom != lengths)
-                if bad.size:
-                    e = int(ids[bad[0]])
-                    raise SourceError(
-                        f"episode {e}: length {int(lengths[bad[0]])} disagrees with "
-                        "dataset_to_index - dataset_from_index = "
-                        f"{int(gto[bad[0]] - gfrom[bad[0]])} in {where}"
-                    )
-        else:
-            gfrom = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        gfrom = _global_from(meta, ids, lengths, order, where)
         tasks: list[str | None] = [None] * ids.size
         if "tasks" in meta.column_names:
             raw = meta["tasks"].to_pylist()
@@ -567,10 +575,10 @@ class LeRobotV30Source(_LeRobotSource):
         if "data/chunk_index" in meta.column_names and "data/file_index" in meta.column_names:
             chunk = _to_int(meta["data/chunk_index"], "data/chunk_index", where)[order]
             fidx = _to_int(meta["data/file_index"], "data/file_index", where)[order]
-            self._file_key = np.stack([chunk, fidx], axis=1)
+            file_key = np.stack([chunk, fidx], axis=1)
         else:
-            self._file_key = None
-        self._ids, self._lengths, self._from, self._tasks = ids, lengths, gfrom, tasks
+            file_key = None
+        return _EpisodeMeta(ids, lengths, gfrom, tasks, file_key)
 
     def _data_path(self, chunk: int, file: int) -> Path:
         template = self.info.get("data_path") or _V3_DATA_DEFAULT
@@ -611,7 +619,11 @@ class LeRobotV21Source(_LeRobotSource):
     _versions = ("v2.1", "v2.0")
     _check_index_column = True
 
-    def _load_episode_meta(self) -> None:
+    @property
+    def _chunks_size(self) -> int:
+        return int(self.info.get("chunks_size") or 1000)
+
+    def _load_episode_meta(self) -> _EpisodeMeta:
         path = self.root / "meta" / "episodes.jsonl"
         if not path.is_file():
             raise DatasetNotFoundError(f"{self.root}: missing episode metadata {path}")
@@ -642,9 +654,7 @@ class LeRobotV21Source(_LeRobotSource):
         gfrom = np.zeros(ids.size, dtype=np.int64)
         if ids.size:
             np.cumsum(lengths[:-1], out=gfrom[1:])
-        self._ids, self._lengths, self._from = ids, lengths, gfrom
-        self._tasks = [r[2] for r in rows]
-        self._chunks_size = int(self.info.get("chunks_size") or 1000)
+        return _EpisodeMeta(ids, lengths, gfrom, [r[2] for r in rows])
 
     def _episode_file(self, ep: int) -> Path:
         template = self.info.get("data_path") or _V2_DATA_DEFAULT
@@ -652,6 +662,25 @@ class LeRobotV21Source(_LeRobotSource):
 
     def _file_groups(self, sel: np.ndarray) -> list[tuple[list[Path], np.ndarray, bool]]:
         return [([self._episode_file(int(e))], sel[i : i + 1], False) for i, e in enumerate(sel)]
+
+
+def _global_from(meta, ids: np.ndarray, lengths: np.ndarray, order: np.ndarray, where: str):
+    """Each episode's global index of frame 0: ``dataset_from_index`` (checked against
+    ``dataset_to_index`` when present), else the cumulative length in id order."""
+    if "dataset_from_index" not in meta.column_names:
+        return np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    gfrom = _to_int(meta["dataset_from_index"], "dataset_from_index", where)[order]
+    if "dataset_to_index" in meta.column_names:
+        gto = _to_int(meta["dataset_to_index"], "dataset_to_index", where)[order]
+        bad = np.flatnonzero(gto - gfrom != lengths)
+        if bad.size:
+            e = int(ids[bad[0]])
+            raise SourceError(
+                f"episode {e}: length {int(lengths[bad[0]])} disagrees with "
+                "dataset_to_index - dataset_from_index = "
+                f"{int(gto[bad[0]] - gfrom[bad[0]])} in {where}"
+            )
+    return gfrom
 
 
 def _first_task(tasks: Any) -> str | None:

@@ -23,6 +23,37 @@ from .base import (
 __all__ = ["MemorySource"]
 
 
+def _episode_arrays(actions: Sequence[Any]) -> list[np.ndarray]:
+    """Per-episode (T_k, D) float64 arrays: at least one episode, T_k >= 1, one D."""
+    if isinstance(actions, np.ndarray) and actions.ndim == 2:
+        raise ValueError(
+            "MemorySource: pass a list of per-episode (T, D) arrays, not one 2-D array"
+        )
+    arrays = [check_actions(a, where=f"MemorySource episode {i}") for i, a in enumerate(actions)]
+    if not arrays:
+        raise ValueError("MemorySource: the dataset has zero episodes")
+    dim = arrays[0].shape[1]
+    for i, a in enumerate(arrays):
+        if a.shape[0] == 0:
+            raise ValueError(f"MemorySource episode {i}: zero frames")
+        if a.shape[1] != dim:
+            raise ValueError(f"MemorySource episode {i}: D={a.shape[1]}, episode 0 has D={dim}")
+    return arrays
+
+
+def _episode_states(i: int, states: Mapping[str, Any], rows: int) -> dict[str, np.ndarray]:
+    """Episode ``i``'s states as (T, d) float64 arrays of ``rows`` rows each."""
+    out = {}
+    for k, v in states.items():
+        m = check_actions(v, f"state {k!r}", where=f"MemorySource episode {i}")
+        if m.shape[0] != rows:
+            raise ValueError(
+                f"MemorySource episode {i}: state {k!r} has {m.shape[0]} rows, actions have {rows}"
+            )
+        out[k] = m
+    return out
+
+
 class MemorySource(TrajectorySource):
     """Episodes held in memory.
 
@@ -50,22 +81,8 @@ class MemorySource(TrajectorySource):
         action_key: str = "action",
         state_keys: Sequence[str] = (),
     ) -> None:
-        if isinstance(actions, np.ndarray) and actions.ndim == 2:
-            raise ValueError(
-                "MemorySource: pass a list of per-episode (T, D) arrays, not one 2-D array"
-            )
-        arrays = [
-            check_actions(a, where=f"MemorySource episode {i}") for i, a in enumerate(actions)
-        ]
-        if not arrays:
-            raise ValueError("MemorySource: the dataset has zero episodes")
-        dim = arrays[0].shape[1]
-        for i, a in enumerate(arrays):
-            if a.shape[0] == 0:
-                raise ValueError(f"MemorySource episode {i}: zero frames")
-            if a.shape[1] != dim:
-                raise ValueError(f"MemorySource episode {i}: D={a.shape[1]}, episode 0 has D={dim}")
-        n = len(arrays)
+        arrays = _episode_arrays(actions)
+        n, dim = len(arrays), arrays[0].shape[1]
         ids = (
             np.arange(n, dtype=np.int64)
             if episode_indices is None
@@ -79,18 +96,10 @@ class MemorySource(TrajectorySource):
             raise ValueError(f"MemorySource: {len(tasks)} tasks for {n} episodes")
         if states is not None and len(states) != n:
             raise ValueError(f"MemorySource: {len(states)} state mappings for {n} episodes")
-        state_dicts: list[dict[str, np.ndarray]] = []
-        for i in range(n):
-            d = {}
-            for k, v in (states[i] if states is not None else {}).items():
-                m = check_actions(v, f"state {k!r}", where=f"MemorySource episode {i}")
-                if m.shape[0] != arrays[i].shape[0]:
-                    raise ValueError(
-                        f"MemorySource episode {i}: state {k!r} has {m.shape[0]} rows, "
-                        f"actions have {arrays[i].shape[0]}"
-                    )
-                d[k] = m
-            state_dicts.append(d)
+        state_dicts = [
+            _episode_states(i, states[i] if states is not None else {}, arrays[i].shape[0])
+            for i in range(n)
+        ]
 
         order = np.argsort(ids, kind="stable")
         self._ids = ids[order]

@@ -172,6 +172,19 @@ class HDF5Frames(FrameReader):
             return np.asarray(images[np.sort(frames)])
 
 
+def _take_frame(frame, targets: np.ndarray, i: int, tol: float, out: list, name: str, episode: int):
+    """Store ``frame`` for every pending target it matches (within ``tol``); the next target."""
+    while i < targets.size and frame.time >= targets[i] - tol:
+        if frame.time > targets[i] + tol:
+            raise FrameError(
+                episode,
+                f"{name}: no frame at {targets[i]:.3f} s (next one at {frame.time:.3f} s)",
+            )
+        out[i] = frame.to_ndarray(format="rgb24")
+        i += 1
+    return i
+
+
 def decode_video(path: Path, timestamps: np.ndarray, fps: float, episode: int) -> np.ndarray:
     """RGB frames (S, H, W, 3) uint8 at ``timestamps`` (seconds, ascending) of a video file.
 
@@ -208,15 +221,7 @@ def decode_video(path: Path, timestamps: np.ndarray, fps: float, episode: int) -
                         may_jump = False  # the seek went back: decode straight on from here
                     first = False
                     last = max(last, frame.time)
-                    while i < targets.size and frame.time >= targets[i] - tol:
-                        if frame.time > targets[i] + tol:
-                            raise FrameError(
-                                episode,
-                                f"{path.name}: no frame at {targets[i]:.3f} s "
-                                f"(next one at {frame.time:.3f} s)",
-                            )
-                        out[i] = frame.to_ndarray(format="rgb24")
-                        i += 1
+                    i = _take_frame(frame, targets, i, tol, out, path.name, episode)
                     if may_jump and i < targets.size and targets[i] - frame.time > 2.0:
                         jumped = True
                         break
