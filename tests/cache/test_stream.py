@@ -62,13 +62,12 @@ def test_peak_memory_follows_the_chunk_not_the_dataset(tmp_path):
     """Four times the frames, the same chunk: the peak of numpy/Python allocations stays
     flat (an in-memory build grows with the dataset)."""
     peaks = {}
-    for n in (200, 800):
-        data = make_set(n, min_len=60, max_len=140, seed=n)
+    for n in (100, 400):
+        data = make_set(n, min_len=200, max_len=400, seed=n)
         root = write_lerobot_v30_dataset(
             tmp_path / f"ds{n}", [data.trajectory(i) for i in range(n)], episodes_per_file=50
         )
-        peaks[n] = peak_traced_bytes(root, tmp_path / f"c{n}", chunk_frames=5_000)
-        frames = int(data.lengths.sum())
+        peaks[n] = peak_traced_bytes(root, tmp_path / f"c{n}", chunk_frames=10_000)
     whole = peak_traced_bytes(root, tmp_path / "whole", chunk_frames=10**9)
-    assert peaks[800] < 1.5 * peaks[200], peaks
-    assert whole > 2 * peaks[800], (whole, peaks, frames)
+    assert peaks[400] < 1.3 * peaks[100], peaks
+    assert whole > 3 * peaks[400], (whole, peaks)
