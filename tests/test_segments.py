@@ -54,3 +54,24 @@ def test_check_finite_names_trajectory_and_frame():
     values[3, 1] = np.inf
     with pytest.raises(ValueError, match="trajectory 11: non-finite thing at frame 1"):
         check_finite(values, seg, "thing")
+
+
+def test_rank_within_matches_a_per_trajectory_sort_for_ties_tiny_and_negative_keys():
+    rng = np.random.default_rng(5)
+    lengths = rng.integers(1, 60, 300)
+    seg = Segments.from_lengths(lengths)
+    n = seg.n_frames
+    for key in (
+        rng.random(n),
+        np.round(rng.random(n), 1),  # many exact ties: earlier frame first
+        rng.random(n) * 1e-300,  # denormals: the truncated bit patterns collide
+        -rng.random(n),
+        np.zeros(n),
+        1.0 + rng.integers(0, 3, n) * 2.0**-50,  # differ only in the lowest mantissa bits
+    ):
+        rank = seg.rank_within(key)
+        for e in range(seg.n_trajectories):
+            lo, hi = seg.offsets[e], seg.offsets[e + 1]
+            expect = np.empty(hi - lo, dtype=np.int64)
+            expect[np.lexsort((np.arange(hi - lo), -key[lo:hi]))] = np.arange(hi - lo)
+            np.testing.assert_array_equal(rank[lo:hi], expect)

@@ -100,24 +100,37 @@ class Segments:
 
         Ties go to the earlier frame. ``key`` (N,) float may hold +inf to put frames first;
         the order *among* +inf frames is unspecified (callers keep all of them anyway).
-        Implementation: one fast (unstable) global sort by key, tied runs re-sorted by
-        position, then a stable sort by trajectory, which preserves that order.
+        Implementation: one integer sort of a 64-bit composite (trajectory in the high
+        bits, the key's order-preserving bit pattern, inverted and truncated, below); runs
+        that the truncation makes equal are re-sorted exactly by key, then by position.
         """
         n = self.n_frames
-        order = np.argsort(-key)
-        sorted_key = key[order]
-        same = (sorted_key[1:] == sorted_key[:-1]) & (sorted_key[1:] != np.inf)
+        seg_bits = max(1, int(self.n_trajectories - 1).bit_length())
+        key_bits = 64 - seg_bits
+        bits = np.ascontiguousarray(key, dtype=np.float64).view(np.uint64)
+        negative = (bits >> np.uint64(63)).astype(bool)
+        # Ascending float order as unsigned integers, then inverted for descending keys.
+        ordered = np.where(negative, ~bits, bits | np.uint64(1 << 63))
+        composite = (self.seg.astype(np.uint64) << np.uint64(key_bits)) | (
+            ~ordered >> np.uint64(seg_bits)
+        )
+        order = np.argsort(composite)
+        sorted_c = composite[order]
+        # Equal neighbours are ties to resolve, except among +inf keys (order unspecified).
+        low = np.uint64((1 << key_bits) - 1)
+        inf_low = ~np.uint64((0x7FF << 52) | (1 << 63)) >> np.uint64(seg_bits)
+        same = (sorted_c[1:] == sorted_c[:-1]) & ((sorted_c[1:] & low) != inf_low)
         if same.any():
             tied = np.zeros(n, dtype=bool)
             tied[1:] |= same
             tied[:-1] |= same
             slots = np.flatnonzero(tied)
             run = np.cumsum(~np.concatenate([[False], same]))[slots]
-            order[slots] = order[slots][np.lexsort((order[slots], run))]
-        seg_dtype = np.uint16 if self.n_trajectories <= np.iinfo(np.uint16).max else np.int64
-        by_key = order[np.argsort(self.seg.astype(seg_dtype)[order], kind="stable")]
+            members = order[slots]
+            fixed = np.lexsort((members, -np.asarray(key, dtype=np.float64)[members], run))
+            order[slots] = members[fixed]
         rank = np.empty(n, dtype=np.int64)
-        rank[by_key] = np.arange(n, dtype=np.int64) - self.offsets[:-1][self.seg[by_key]]
+        rank[order] = np.arange(n, dtype=np.int64) - self.offsets[:-1][self.seg[order]]
         return rank
 
     def count(self, mask: np.ndarray) -> np.ndarray:
