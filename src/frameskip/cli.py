@@ -202,8 +202,14 @@ def _synthetic_demo(n: int, seed: int, ratios: list[float], cfg) -> None:
     )
 
 
-def _open(dataset: str, action_key: str | None, gripper_dims: str | None):
-    from frameskip.sources import open_source
+def _open(
+    dataset: str,
+    action_key: str | None,
+    gripper_dims: str | None,
+    split: str | None = None,
+    episode_key: str | None = None,
+):
+    from frameskip.sources import is_rlds_dir, open_source
 
     kwargs = {}
     if action_key is not None:
@@ -211,6 +217,13 @@ def _open(dataset: str, action_key: str | None, gripper_dims: str | None):
     dims = _parse_dims(gripper_dims)
     if dims is not None:
         kwargs["gripper_dims"] = dims
+    rlds = {"split": split, "episode_key": episode_key}
+    for name, value in rlds.items():
+        if value is not None:
+            if not is_rlds_dir(dataset):
+                flag = "--" + name.replace("_", "-")
+                raise click.BadParameter(f"{flag} applies to RLDS datasets only", param_hint=flag)
+            kwargs[name] = value
     return open_source(dataset, **kwargs)
 
 
@@ -219,7 +232,15 @@ source_options = [
     click.option(
         "--gripper-dims",
         default=None,
-        help="Gripper action dims, e.g. '6' or '-1' (default: from the dataset's feature names).",
+        help="Gripper action dims, e.g. '6' or '-1' (default: from the dataset's feature names; "
+        "RLDS: the last dim).",
+    ),
+    click.option("--split", default=None, help="RLDS: the split to read (default train)."),
+    click.option(
+        "--episode-key",
+        default=None,
+        help="RLDS: an integer episode-metadata key giving episode ids, e.g. "
+        "episode_metadata/episode_id (default: the record's position in the split).",
     ),
 ]
 
@@ -285,10 +306,13 @@ def score(
     strict,
     action_key,
     gripper_dims,
+    split,
+    episode_key,
 ):
     """Score DATASET and cache its retained frames for every ratio.
 
-    DATASET is a LeRobot v3.0 / v2.1 root or a robomimic / LIBERO HDF5 file. Under
+    DATASET is a LeRobot v3.0 / v2.1 root, a robomimic / LIBERO HDF5 file or an RLDS
+    dataset (a TFDS builder directory: dataset_info.json, features.json, tfrecords). Under
     `torchrun --nproc-per-node N` the episodes are scored across the ranks.
     """
     from frameskip.annotations import load_annotations
@@ -297,7 +321,7 @@ def score(
 
     cfg = _load_config(preset_name, config_file, tpi)
     annotations = load_annotations(annotations_file) if annotations_file else None
-    source = _open(dataset, action_key, gripper_dims)
+    source = _open(dataset, action_key, gripper_dims, split, episode_key)
     start = time.perf_counter()
     with world() as group:
         is_main = group is None or group.rank == 0
@@ -401,13 +425,13 @@ def info(cache_dir):
 @click.option("--seed", default=0, show_default=True)
 @click.option("--out", required=True, type=click.Path(dir_okay=False), help="YAML or JSON file.")
 @_with(source_options)
-def annotate(dataset, fraction, seed, out, action_key, gripper_dims):
+def annotate(dataset, fraction, seed, out, action_key, gripper_dims, split, episode_key):
     """Propose stage-centre annotations (grasp, release) from gripper transitions."""
     from frameskip.annotations import propose_from_gripper
 
     if not 0 < fraction <= 1:
         raise click.BadParameter(f"--fraction must be in (0, 1], got {fraction}")
-    source = _open(dataset, action_key, gripper_dims)
+    source = _open(dataset, action_key, gripper_dims, split, episode_key)
     if source.gripper_dims is None:
         raise click.ClickException(
             f"{source.name}: no gripper dimension is declared in the dataset's action names; "

@@ -5,6 +5,8 @@
 * a directory with ``meta/info.json`` and ``codebase_version`` "v3.0" -> ``LeRobotV30Source``
 * a directory with ``codebase_version`` "v2.1" or "v2.0" -> ``LeRobotV21Source``
 * a ``.hdf5`` / ``.h5`` file (robomimic / LIBERO ``data/demo_N``) -> ``HDF5Source``
+* a TFDS builder directory (``dataset_info.json``, ``features.json``, tfrecord shards) of
+  an RLDS dataset -> ``RLDSSource`` (needs the ``rlds`` extra when opened)
 * a list of ``(T, D)`` arrays -> ``MemorySource``
 * an existing ``TrajectorySource`` is returned unchanged.
 """
@@ -34,6 +36,7 @@ from .base import (
 from .hdf5 import HDF5Source
 from .lerobot import LeRobotV21Source, LeRobotV30Source, open_lerobot, read_info
 from .memory import MemorySource
+from .rlds import RLDSSource, is_rlds_dir
 
 __all__ = [
     "EXPECTED_LAYOUTS",
@@ -44,6 +47,7 @@ __all__ = [
     "LeRobotV21Source",
     "LeRobotV30Source",
     "MemorySource",
+    "RLDSSource",
     "SourceError",
     "SourceKeyError",
     "Trajectory",
@@ -51,6 +55,7 @@ __all__ = [
     "diff_fingerprint_details",
     "fingerprint_from_details",
     "gripper_dims_from_names",
+    "is_rlds_dir",
     "normalize_gripper_dims",
     "open_lerobot",
     "open_source",
@@ -62,7 +67,8 @@ EXPECTED_LAYOUTS = (
     "meta/episodes/chunk-*/file-*.parquet, data/chunk-*/file-*.parquet); a LeRobot v2.1/v2.0 "
     "root (meta/info.json with codebase_version 'v2.1' or 'v2.0', meta/episodes.jsonl, "
     "data/chunk-*/episode_*.parquet); a robomimic/LIBERO HDF5 file (*.hdf5 or *.h5 with "
-    "data/demo_N/actions)"
+    "data/demo_N/actions); an RLDS / TFDS builder directory (dataset_info.json, features.json, "
+    "<name>-<split>.tfrecord-XXXXX-of-YYYYY shards)"
 )
 
 _HDF5_SUFFIXES = (".hdf5", ".h5")
@@ -101,8 +107,16 @@ def _open_path(path: Path, kw: dict) -> TrajectorySource:
         if path.suffix.lower() in _HDF5_SUFFIXES:
             return HDF5Source(path, **kw)
         raise SourceError(f"{path} is not a recognised dataset file; {EXPECTED_LAYOUTS}")
+    if is_rlds_dir(path):
+        return RLDSSource(path, **kw)
     info_path = path / "meta" / "info.json"
     if not info_path.is_file():
+        versions = sorted(p.parent.name for p in path.glob("*/dataset_info.json"))
+        if versions:
+            raise SourceError(
+                f"{path} is not a dataset root but holds the RLDS version directories "
+                f"{', '.join(versions)}; pass one of them (e.g. {path / versions[-1]})"
+            )
         raise SourceError(f"{path} has no meta/info.json; {EXPECTED_LAYOUTS}")
     info = read_info(path)
     version = str(info.get("codebase_version", ""))

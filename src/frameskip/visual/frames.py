@@ -2,8 +2,9 @@
 
 Supported: LeRobot v3.0 videos (episodes concatenated in one mp4: frame t of an episode is
 decoded at the episode's ``from_timestamp + t / fps``), LeRobot v2.1 per-episode videos,
-LeRobot image columns (PNG/JPEG bytes in the parquet), and HDF5 image arrays
-(``data/demo_N/obs/<camera>``). Videos are decoded with PyAV.
+LeRobot image columns (PNG/JPEG bytes in the parquet), HDF5 image arrays
+(``data/demo_N/obs/<camera>``) and RLDS images (encoded JPEG/PNG per step in the episode's
+tfrecord, ``steps/observation/<camera>``). Videos are decoded with PyAV, images with Pillow.
 """
 
 from __future__ import annotations
@@ -46,6 +47,9 @@ def open_frames(source, camera: str | None = None) -> FrameReader:
     if not cameras:
         raise ValueError(f"{source.name}: the dataset declares no camera (image or video key)")
     camera = camera or cameras[0]
+    if source.format == "rlds" and camera not in cameras:  # a short name: "image"
+        matches = [c for c in cameras if c.rsplit("/", 1)[-1] == camera]
+        camera = matches[0] if len(matches) == 1 else camera
     if camera not in cameras:
         raise ValueError(
             f"{source.name}: no camera {camera!r}; the dataset has {', '.join(cameras)}"
@@ -54,6 +58,8 @@ def open_frames(source, camera: str | None = None) -> FrameReader:
         return LeRobotFrames(source, camera)
     if source.format.startswith("hdf5"):
         return HDF5Frames(source, camera)
+    if source.format == "rlds":
+        return RLDSFrames(source, camera)
     raise ValueError(f"{source.name}: format {source.format!r} has no frames to decode")
 
 
@@ -170,6 +176,45 @@ class HDF5Frames(FrameReader):
                     episode, f"{group} has {images.shape[0]} frames, asked for {frames.max()}"
                 )
             return np.asarray(images[np.sort(frames)])
+
+
+class RLDSFrames(FrameReader):
+    """Frames of an RLDS image key (``steps/observation/<camera>``): the episode's record is
+    read at its byte offset in the shard and only the sampled steps are decoded."""
+
+    def __init__(self, source, camera: str) -> None:
+        self.source = source
+        self.camera = camera
+
+    def read(self, episode: int, frames: Sequence[int]) -> np.ndarray:
+        from PIL import Image
+
+        from frameskip.sources.base import SourceError
+
+        frames = np.asarray(frames, dtype=np.int64)
+        try:
+            shard, _, offset = self.source.locate(episode)
+            record = self.source.read_record(shard, offset, [self.camera])
+        except (SourceError, OSError) as err:
+            raise FrameError(episode, f"cannot read camera {self.camera!r}: {err}") from None
+        except Exception as err:  # noqa: BLE001 - TensorFlow parse errors of a damaged record
+            raise FrameError(
+                episode, f"cannot parse the record of camera {self.camera!r} ({err})"
+            ) from None
+        encoded = record[self.camera]
+        out = []
+        for t in frames.tolist():
+            if not 0 <= t < len(encoded):
+                raise FrameError(
+                    episode, f"{self.camera} has {len(encoded)} steps, asked for step {t}"
+                )
+            try:
+                out.append(np.asarray(Image.open(io.BytesIO(encoded[t])).convert("RGB")))
+            except Exception as err:  # noqa: BLE001 - any decoder failure is a frame failure
+                raise FrameError(
+                    episode, f"step {t} of {self.camera}: cannot decode the image ({err})"
+                ) from None
+        return np.stack(out)
 
 
 def decode_video(path: Path, timestamps: np.ndarray, fps: float, episode: int) -> np.ndarray:

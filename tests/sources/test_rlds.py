@@ -1,0 +1,400 @@
+"""RLDS datasets written by the real TFDS writer: reading, identity, fingerprint, VAC frames
+and bad input."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from frameskip.sources import (
+    DatasetNotFoundError,
+    RLDSSource,
+    SourceError,
+    SourceKeyError,
+    open_source,
+)
+
+tfds = pytest.importorskip("tensorflow_datasets")
+
+SIZE = 24
+
+
+def wrist_level(episode: int, t: int) -> int:
+    return (10 + 30 * episode + 2 * t) % 250
+
+
+def trajectories(pick_place, n=None):
+    from frameskip.testing import render_top_down
+
+    out = []
+    for e, traj in enumerate(pick_place[:n]):
+        length = len(traj["actions"])
+        levels = np.array([wrist_level(e, t) for t in range(length)], dtype=np.uint8)
+        wrist = np.broadcast_to(levels[:, None, None, None], (length, SIZE, SIZE, 3)).copy()
+        out.append(
+            {
+                "actions": traj["actions"],
+                "state": traj["state"],
+                "task": traj["task"],
+                "images": {"image": render_top_down(traj, SIZE), "wrist_image": wrist},
+            }
+        )
+    return out
+
+
+def write(root, trajs, **kw):
+    from frameskip.testing.rlds import write_rlds_dataset
+
+    kw.setdefault("image_formats", {"image": "jpeg", "wrist_image": "png"})
+    return write_rlds_dataset(root, trajs, **kw)
+
+
+@pytest.fixture(scope="module")
+def rlds_trajs(pick_place):
+    return trajectories(pick_place)
+
+
+@pytest.fixture(scope="module")
+def rlds_dir(tmp_path_factory, rlds_trajs):
+    return write(tmp_path_factory.mktemp("rlds"), rlds_trajs, num_shards=3)
+
+
+@pytest.fixture(scope="module")
+def source(rlds_dir):
+    return open_source(rlds_dir)
+
+
+def by_input(src):
+    """Storage position -> index of the input trajectory (from the episode metadata)."""
+    keyed = RLDSSource(src.root, episode_key="episode_metadata/episode_id")
+    positions = src.episode_ids()
+    return dict(zip(positions.tolist(), [keyed_id_of(keyed, src, p) for p in positions]))
+
+
+def keyed_id_of(keyed, src, position):
+    shard, pos, _ = src.locate(int(position))
+    for ep in keyed.episode_ids():
+        if keyed.locate(int(ep))[:2] == (shard, pos):
+            return int(ep)
+    raise AssertionError(position)
+
+
+# ---------------------------------------------------------------- layout and reading
+
+
+def test_the_writer_makes_a_real_tfds_builder_dir_with_several_shards(rlds_dir):
+    names = sorted(p.name for p in rlds_dir.iterdir())
+    assert "dataset_info.json" in names and "features.json" in names
+    assert [n for n in names if ".tfrecord-" in n] == [
+        f"frameskip_rlds-train.tfrecord-0000{i}-of-00003" for i in range(3)
+    ]
+    builder = tfds.builder_from_directory(str(rlds_dir))
+    assert builder.info.splits["train"].num_examples == 8
+
+
+def test_open_source_dispatches_and_reads_the_spec(source, rlds_dir):
+    assert isinstance(source, RLDSSource)
+    assert source.format == "rlds" and source.split == "train"
+    assert source.action_key == "steps/action" and source.action_dim == 7
+    assert source.gripper_dims == (6,)  # Open X-Embodiment: the last action dim
+    assert set(source.camera_keys) == {"steps/observation/image", "steps/observation/wrist_image"}
+    assert source.fps is None and len(source.shards) == 3
+
+
+def test_actions_tasks_and_lengths_match_what_was_written(source, rlds_trajs):
+    table = source.read_actions()
+    mapping = by_input(source)
+    assert table.num_episodes == len(rlds_trajs)
+    np.testing.assert_array_equal(table.episode_indices, np.arange(len(rlds_trajs)))
+    np.testing.assert_array_equal(table.global_from, np.cumsum([0, *table.lengths[:-1]]))
+    for info, actions in zip(source.episodes(), table.split(), strict=True):
+        want = rlds_trajs[mapping[info.episode_index]]
+        np.testing.assert_array_equal(actions, np.asarray(want["actions"], np.float32))
+        assert info.length == len(want["actions"]) and info.task == want["task"]
+    assert table.actions.dtype == np.float64
+
+
+def test_position_ids_are_tfds_reading_order_and_tfds_id(source, rlds_dir):
+    builder = tfds.builder_from_directory(str(rlds_dir))
+    ds = builder.as_dataset(
+        split="train", shuffle_files=False, read_config=tfds.ReadConfig(add_tfds_id=True)
+    )
+    ids = source.tfds_ids()
+    actions = source.read_actions().split()
+    for position, ep in enumerate(tfds.as_numpy(ds)):
+        assert ids[ep["tfds_id"].decode()] == position
+        theirs = np.stack([step["action"] for step in ep["steps"]])
+        np.testing.assert_array_equal(actions[position], theirs)
+
+
+def test_episode_identity_and_fingerprint_are_stable_across_opens(source, rlds_dir):
+    again = open_source(rlds_dir)
+    np.testing.assert_array_equal(again.episode_ids(), source.episode_ids())
+    assert again.fingerprint() == source.fingerprint()
+    details = source.fingerprint_details()
+    assert details["format"] == "rlds" and details["action_key"] == "steps/action"
+    assert details["episodes"] == 8 and details["frames"] == source.num_frames
+
+
+def test_episode_key_gives_metadata_ids(source, rlds_trajs, rlds_dir):
+    keyed = open_source(rlds_dir, episode_key="episode_metadata/episode_id")
+    np.testing.assert_array_equal(keyed.episode_ids(), np.arange(8))
+    for traj in keyed.iter_trajectories([2, 5]):
+        want = rlds_trajs[traj.info.episode_index]["actions"]
+        np.testing.assert_array_equal(traj.actions, np.asarray(want, np.float32))
+    with pytest.raises(SourceError, match="scalar integer episode-level"):
+        open_source(rlds_dir, episode_key="steps/reward")
+
+
+def test_fingerprint_sees_one_changed_action(tmp_path, rlds_trajs, source):
+    changed = [dict(t) for t in rlds_trajs]
+    changed[3] = {**changed[3], "actions": np.array(changed[3]["actions"], copy=True)}
+    changed[3]["actions"][10, 2] += 0.5
+    other = open_source(write(tmp_path, changed))
+    a, b = source.fingerprint_details(), other.fingerprint_details()
+    assert a["lengths_sha"] == b["lengths_sha"] and a["actions_sha"] != b["actions_sha"]
+
+
+def test_source_contract(source):
+    """What every TrajectorySource promises: sorted ids, both paths agree, selection."""
+    ids = source.episode_ids()
+    assert np.all(np.diff(ids) > 0)
+    table = source.read_actions()
+    trajs = list(source.iter_trajectories(state_keys=["steps/observation/state"]))
+    assert [t.info.episode_index for t in trajs] == ids.tolist()
+    for traj, actions in zip(trajs, table.split(), strict=True):
+        np.testing.assert_array_equal(traj.actions, actions)
+        assert traj.states["steps/observation/state"].shape == (len(traj), 7)
+    sub = source.read_actions([5, 1, 5])
+    np.testing.assert_array_equal(sub.episode_indices, [1, 5])
+    np.testing.assert_array_equal(sub.actions, np.concatenate([table.split()[1], table.split()[5]]))
+    np.testing.assert_array_equal(sub.global_from, table.global_from[[1, 5]])
+    with pytest.raises(SourceKeyError, match="unknown episode"):
+        source.read_actions([99])
+
+
+def test_nested_and_concatenated_keys_and_gripper_override(rlds_dir, source):
+    joined = open_source(rlds_dir, action_key="steps/action,steps/observation/state,steps/reward")
+    assert joined.action_dim == 15 and joined.gripper_dims == (14,)
+    full = joined.read_actions()
+    base = source.read_actions()
+    np.testing.assert_array_equal(full.actions[:, :7], base.actions)
+    assert np.all(full.actions[np.cumsum(base.lengths) - 1, 14] == 1.0)  # reward at the end
+    assert open_source(rlds_dir, gripper_dims=[-1, 3]).gripper_dims == (3, 6)
+
+
+def test_split_selection(rlds_dir):
+    with pytest.raises(SourceKeyError, match=r"no split 'val'; the dataset has train"):
+        open_source(rlds_dir, split="val")
+
+
+def test_import_frameskip_pulls_in_no_tensorflow():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, frameskip, frameskip.sources, frameskip.cli, frameskip.training.tfdata;"
+        "print([m for m in ('tensorflow', 'tensorflow_datasets') if m in sys.modules])"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+# ---------------------------------------------------------------- VAC from RLDS images
+
+
+def test_frames_decode_png_exactly_and_jpeg_closely(source, rlds_trajs):
+    from frameskip.testing import render_top_down  # noqa: F401 - the JPEG camera's source
+    from frameskip.visual.frames import open_frames
+
+    mapping = by_input(source)
+    wrist = open_frames(source, "wrist_image")  # a short camera name is accepted
+    assert wrist.camera == "steps/observation/wrist_image"
+    front = open_frames(source, "steps/observation/image")
+    for ep in (0, 4, 7):
+        e = mapping[ep]
+        frames = [0, 9, len(rlds_trajs[e]["actions"]) - 1]
+        images = wrist.read(ep, frames)
+        assert images.shape == (3, SIZE, SIZE, 3) and images.dtype == np.uint8
+        assert np.all(images == np.array([wrist_level(e, t) for t in frames])[:, None, None, None])
+        jpeg = front.read(ep, frames).astype(np.float64)
+        want = rlds_trajs[e]["images"]["image"][frames].astype(np.float64)
+        assert np.abs(jpeg - want).mean() < 12
+
+
+def test_vac_through_the_cache_with_pixels_and_a_failure_record(tmp_path, rlds_trajs):
+    from frameskip import Cache
+    from frameskip.visual.pipeline import VACSettings
+
+    trajs = [dict(t) for t in rlds_trajs[:4]]
+    broken = dict(trajs[2]["images"])
+    n = len(trajs[2]["actions"])
+    ok = trajs[0]["images"]["wrist_image"]
+    import io
+
+    from PIL import Image
+
+    def png(frame):
+        buf = io.BytesIO()
+        Image.fromarray(frame).save(buf, format="PNG")
+        return buf.getvalue()
+
+    broken["wrist_image"] = [png(ok[0]) for _ in range(n)]
+    broken["wrist_image"][0] = b"not an image at all"
+    trajs[2] = {**trajs[2], "images": {"wrist_image": broken["wrist_image"]}}
+    for k in (0, 1, 3):
+        trajs[k] = {
+            **trajs[k],
+            "images": {"wrist_image": [png(f) for f in trajs[k]["images"]["wrist_image"]]},
+        }
+    root = write(tmp_path / "ds", trajs, image_formats={"wrist_image": "png"})
+    src = open_source(root, episode_key="episode_metadata/episode_id")
+    cache = Cache.build(src, vac=VACSettings(spec="pixels", decode_workers=2), out=tmp_path / "c")
+    failures = cache.failures
+    assert [f["episode"] for f in failures] == [2]
+    assert failures[0]["camera"] == "steps/observation/wrist_image"
+    assert "step 0" in failures[0]["reason"] and "cannot decode" in failures[0]["reason"]
+    assert cache.manifest["vac"]["encoder"] == "pixels"
+    assert cache.manifest["dataset"]["format"] == "rlds"
+    with pytest.raises(ValueError, match="episode 2: frames could not be read"):
+        Cache.build(
+            src, vac=VACSettings(spec="pixels", strict=True), out=tmp_path / "c2", force=True
+        )
+
+
+def test_cli_score_an_rlds_dataset(rlds_dir, tmp_path):
+    from click.testing import CliRunner
+
+    from frameskip.cli import main
+
+    out = tmp_path / "cache"
+    args = ["score", str(rlds_dir), "--out", str(out), "--ratios", "0.2,0.5"]
+    result = CliRunner().invoke(main, [*args, "--vac", "pixels", "--vac-camera", "wrist_image"])
+    assert result.exit_code == 0, result.output
+    assert "8 episodes" in result.output and "failures: 0" in result.output
+    from frameskip import Cache
+
+    cache = Cache.load(out)
+    assert cache.manifest["dataset"]["format"] == "rlds" and cache.ratios == [0.2, 0.5, 1.0]
+    keyed = CliRunner().invoke(
+        main,
+        [
+            "score",
+            str(rlds_dir),
+            "--out",
+            str(tmp_path / "k"),
+            "--episode-key",
+            "episode_metadata/episode_id",
+            "--gripper-dims",
+            "-1",
+        ],
+    )
+    assert keyed.exit_code == 0, keyed.output
+    missing = CliRunner().invoke(main, ["score", str(rlds_dir), "--action-key", "steps/act"])
+    assert missing.exit_code != 0 and "'steps/act' is not in features.json" in missing.output
+    assert "steps/action" in missing.output
+
+
+def test_cli_rlds_options_refuse_other_formats(tmp_path, pick_place):
+    from click.testing import CliRunner
+
+    from frameskip.cli import main
+    from frameskip.testing import write_robomimic_hdf5
+
+    path = write_robomimic_hdf5(tmp_path / "d.hdf5", pick_place[:2])
+    result = CliRunner().invoke(main, ["score", str(path), "--split", "train"])
+    assert result.exit_code != 0 and "--split applies to RLDS datasets only" in result.output
+
+
+# ---------------------------------------------------------------- bad input
+
+
+def test_missing_key_names_the_key_and_the_available_ones(rlds_dir):
+    with pytest.raises(SourceKeyError) as err:
+        open_source(rlds_dir, action_key="steps/observation/joints")
+    text = str(err.value)
+    assert "'steps/observation/joints' is not in features.json" in text
+    for key in ("steps/action", "steps/observation/state", "episode_metadata/episode_id"):
+        assert key in text
+    with pytest.raises(SourceKeyError, match="state key 'steps/qpos'"):
+        open_source(rlds_dir, state_keys=["steps/qpos"])
+    with pytest.raises(SourceError, match="is a Image"):
+        open_source(rlds_dir, action_key="steps/observation/image")
+    with pytest.raises(SourceError, match="not a per-step key"):
+        open_source(rlds_dir, action_key="episode_metadata/episode_id")
+
+
+def test_corrupt_shard_names_the_file(rlds_dir, tmp_path):
+    bad = tmp_path / "bad"
+    shutil.copytree(rlds_dir, bad)
+    shard = bad / "frameskip_rlds-train.tfrecord-00001-of-00003"
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2 : len(data) // 2 + 64] = b"\x00" * 64
+    shard.write_bytes(bytes(data))
+    src = open_source(bad)  # metadata alone is fine
+    with pytest.raises(SourceError, match=rf"cannot read RLDS shard {shard}"):
+        src.read_actions()
+
+
+def test_truncated_and_missing_shards_name_the_file(rlds_dir, tmp_path):
+    cut = tmp_path / "cut"
+    shutil.copytree(rlds_dir, cut)
+    shard = cut / "frameskip_rlds-train.tfrecord-00002-of-00003"
+    shard.write_bytes(shard.read_bytes()[:-100])
+    with pytest.raises(SourceError, match=rf"RLDS shard {shard}"):
+        open_source(cut).read_actions()
+    shard.unlink()
+    with pytest.raises(DatasetNotFoundError, match="shard frameskip_rlds-train.tfrecord-00002"):
+        open_source(cut)
+
+
+def test_nan_action_names_the_episode_and_step(tmp_path, rlds_trajs):
+    trajs = [{k: v for k, v in t.items() if k != "images"} for t in rlds_trajs[:3]]
+    trajs[1] = {**trajs[1], "actions": np.array(trajs[1]["actions"], copy=True)}
+    trajs[1]["actions"][17, 4] = np.nan
+    src = open_source(
+        write(tmp_path, trajs, num_shards=2), episode_key="episode_metadata/episode_id"
+    )
+    with pytest.raises(
+        SourceError,
+        match=r"episode 1 \(frameskip_rlds-train\.tfrecord-0000\d-of-00002, record \d\): non-finite action at step 17",
+    ):
+        src.read_actions()
+
+
+@pytest.mark.parametrize(
+    ("flag", "values", "message"),
+    [
+        ("is_first", lambda n: np.arange(n) == 3, "is_first is not set on step 0"),
+        (
+            "is_last",
+            lambda n: (np.arange(n) == n - 1) | (np.arange(n) == 5),
+            "is_last is set on step 5",
+        ),
+        ("is_terminal", lambda n: np.arange(n) == 2, "is_terminal is set on step 2 before"),
+    ],
+)
+def test_step_flags_are_checked(tmp_path, rlds_trajs, flag, values, message):
+    trajs = [{k: v for k, v in t.items() if k != "images"} for t in rlds_trajs[:2]]
+    trajs[0] = {**trajs[0], flag: values(len(trajs[0]["actions"]))}
+    src = open_source(
+        write(tmp_path, trajs, num_shards=1), episode_key="episode_metadata/episode_id"
+    )
+    with pytest.raises(SourceError, match=rf"episode 0 \(.*\): {message}"):
+        src.read_actions()
+
+
+def test_truncated_episode_is_not_terminal(tmp_path, rlds_trajs):
+    trajs = [{k: v for k, v in t.items() if k != "images"} for t in rlds_trajs[:2]]
+    trajs[1] = {**trajs[1], "is_terminal": np.zeros(len(trajs[1]["actions"]), dtype=bool)}
+    src = open_source(
+        write(tmp_path, trajs, num_shards=1), episode_key="episode_metadata/episode_id"
+    )
+    assert src.is_terminal(0) and not src.is_terminal(1)
+
+
+def test_not_a_builder_dir(tmp_path, rlds_dir):
+    with pytest.raises(SourceError, match="holds the RLDS version directories 1.0.0"):
+        open_source(rlds_dir.parent)
