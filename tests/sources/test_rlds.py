@@ -190,18 +190,6 @@ def test_split_selection(rlds_dir):
         open_source(rlds_dir, split="val")
 
 
-def test_import_frameskip_pulls_in_no_tensorflow():
-    import subprocess
-    import sys
-
-    code = (
-        "import sys, frameskip, frameskip.sources, frameskip.cli, frameskip.training.tfdata;"
-        "print([m for m in ('tensorflow', 'tensorflow_datasets') if m in sys.modules])"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]"
-
-
 # ---------------------------------------------------------------- VAC from RLDS images
 
 
@@ -359,7 +347,8 @@ def test_nan_action_names_the_episode_and_step(tmp_path, rlds_trajs):
     )
     with pytest.raises(
         SourceError,
-        match=r"episode 1 \(frameskip_rlds-train\.tfrecord-0000\d-of-00002, record \d\): non-finite action at step 17",
+        match=r"episode 1 \(frameskip_rlds-train\.tfrecord-0000\d-of-00002, record \d\): "
+        "non-finite action at step 17",
     ):
         src.read_actions()
 

@@ -1,20 +1,29 @@
-"""Training integration (needs torch): remapping dataset, ratio schedule, batch sampler."""
+"""Training integration: remapping dataset, ratio schedule, batch sampler (PyTorch), and the
+tf.data trajectory transform (:mod:`frameskip.training.tfdata`, TensorFlow).
 
-from frameskip.training.dataset import (
-    EpisodeLayout,
-    FrameSkipConcatDataset,
-    FrameSkipDataset,
-    layout_of,
-)
-from frameskip.training.sampler import ElementSampler, FrameSkipBatchSampler
-from frameskip.training.schedule import RatioSchedule
+The PyTorch names are imported on first use, so ``frameskip.training.tfdata`` works without
+torch and ``frameskip.training.schedule`` needs neither framework.
+"""
 
-__all__ = [
-    "ElementSampler",
-    "EpisodeLayout",
-    "FrameSkipBatchSampler",
-    "FrameSkipConcatDataset",
-    "FrameSkipDataset",
-    "RatioSchedule",
-    "layout_of",
-]
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "EpisodeLayout": "frameskip.training.dataset",
+    "FrameSkipConcatDataset": "frameskip.training.dataset",
+    "FrameSkipDataset": "frameskip.training.dataset",
+    "layout_of": "frameskip.training.dataset",
+    "ElementSampler": "frameskip.training.sampler",
+    "FrameSkipBatchSampler": "frameskip.training.sampler",
+    "RatioSchedule": "frameskip.training.schedule",
+}
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = sorted(_EXPORTS)
