@@ -33,3 +33,12 @@ def test_train_lerobot(tmp_path):
     result = run("train_lerobot.py", "--steps", "40", tmp_path=tmp_path)
     assert result.returncode == 0, result.stdout + result.stderr[-3000:]
     assert "ratio 0.2" in result.stdout and "fixed-batch loss (eval mode)" in result.stdout
+
+
+def test_train_rlds(tmp_path):
+    pytest.importorskip("tensorflow")
+    pytest.importorskip("tensorflow_datasets")
+    result = run("train_rlds.py", "--steps", "120", "--warmup", "30", tmp_path=tmp_path)
+    assert result.returncode == 0, result.stdout + result.stderr[-3000:]
+    assert "ratio 0.2" in result.stdout and "ratio 1.0" in result.stdout
+    assert "loss over every frame" in result.stdout
