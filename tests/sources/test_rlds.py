@@ -185,6 +185,15 @@ def test_nested_and_concatenated_keys_and_gripper_override(rlds_dir, source):
     assert open_source(rlds_dir, gripper_dims=[-1, 3]).gripper_dims == (3, 6)
 
 
+@pytest.mark.parametrize("encoding", ["zlib", "bytes"])
+def test_actions_stored_as_encoded_bytes(tmp_path, rlds_trajs, encoding):
+    trajs = [{k: v for k, v in t.items() if k != "images"} for t in rlds_trajs[:3]]
+    root = write(tmp_path, trajs, num_shards=1, action_encoding=encoding)
+    src = open_source(root, episode_key="episode_metadata/episode_id")
+    for traj, want in zip(src.iter_trajectories(), trajs, strict=True):
+        np.testing.assert_array_equal(traj.actions, np.asarray(want["actions"], np.float32))
+
+
 def test_split_selection(rlds_dir):
     with pytest.raises(SourceKeyError, match=r"no split 'val'; the dataset has train"):
         open_source(rlds_dir, split="val")

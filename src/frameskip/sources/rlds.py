@@ -5,10 +5,13 @@ and ``<name>-<split>.tfrecord-XXXXX-of-YYYYY`` shards; each record is one episod
 ``steps`` (a ``tfds.features.Dataset``) hold ``action``, ``observation/...``, ``is_first``,
 ``is_last``, ``is_terminal``... and whose ``episode_metadata`` holds per-episode fields.
 
-Reading: TensorFlow Datasets interprets the directory (feature spec, splits, shard files)
-and TensorFlow parses only the requested keys of each record with TFDS's own parser and
-decoders, so images are never decoded for actions (measured: about 20x faster than
-iterating ``builder.as_dataset`` step by step, see the README). Needs the ``rlds`` extra.
+Reading: TensorFlow Datasets interprets the directory (feature spec, splits, shard files);
+the records are read in Python, both TFRecord checksums (CRC-32C) verified, parsed with
+TFDS's ``tf.train.Example`` protobuf, and only the requested keys are converted, so images
+are never decoded for actions. Measured (``benchmarks/bench_rlds.py``, figures in the
+README): about 2x faster than TFDS's TensorFlow parser over the same keys in a tf.data
+map, and over 100x faster than iterating ``builder.as_dataset`` step by step. Needs the
+``rlds`` extra.
 
 Keys are ``/``-separated paths into the feature spec: the action key defaults to
 ``steps/action``; several keys separated by commas are concatenated (e.g. RT-1's
@@ -32,7 +35,10 @@ has one. fps: RLDS declares none (None).
 from __future__ import annotations
 
 import logging
+import os
+import struct
 import threading
+import zlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,20 +68,70 @@ _RECORD_HEADER = 12  # uint64 length + uint32 masked CRC of the length
 _RECORD_FOOTER = 4  # uint32 masked CRC of the data
 
 
-def _tf():
+def _tfds():
     try:
-        import os
-
         os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-        import tensorflow as tf
         import tensorflow_datasets as tfds
-        from tensorflow_datasets.core import example_parser
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise ImportError(
-            "reading RLDS datasets needs tensorflow and tensorflow-datasets: "
-            "pip install 'frameskip[rlds]'"
+            "reading RLDS datasets needs tensorflow-datasets: pip install 'frameskip[rlds]'"
         ) from exc
-    return tf, tfds, example_parser
+    return tfds
+
+
+def _example_pb2():
+    from tensorflow_datasets.proto import tf_example_pb2
+
+    return tf_example_pb2
+
+
+def _masked_crc(data: bytes) -> int:
+    """TFRecord's checksum: CRC-32C, rotated right by 15 bits plus a constant."""
+    import google_crc32c
+
+    crc = google_crc32c.value(data)
+    return (((crc >> 15) | (crc << 17)) + 0xA282EAD8) & 0xFFFFFFFF
+
+
+def _read_record(fh, path: Path, offset: int) -> bytes | None:
+    """The next record's data from an open tfrecord file, both checksums verified; None
+    at the end of the file. Raises SourceError naming the file and byte offset."""
+    header = fh.read(_RECORD_HEADER)
+    if not header:
+        return None
+    if len(header) != _RECORD_HEADER:
+        raise SourceError(f"cannot read RLDS shard {path}: truncated record at byte {offset}")
+    (size,) = struct.unpack("<Q", header[:8])
+    if _masked_crc(header[:8]) != struct.unpack("<I", header[8:])[0]:
+        raise SourceError(
+            f"cannot read RLDS shard {path}: corrupted record length at byte {offset} "
+            "(checksum mismatch)"
+        )
+    data = fh.read(size)
+    footer = fh.read(_RECORD_FOOTER)
+    if len(data) != size or len(footer) != _RECORD_FOOTER:
+        raise SourceError(f"cannot read RLDS shard {path}: truncated record at byte {offset}")
+    if _masked_crc(data) != struct.unpack("<I", footer)[0]:
+        raise SourceError(
+            f"cannot read RLDS shard {path}: corrupted record at byte {offset} (checksum mismatch)"
+        )
+    return data
+
+
+def _tfrecords(path: Path) -> Iterator[tuple[int, bytes]]:
+    """``(byte offset, data)`` of every record of a tfrecord file, checksums verified."""
+    try:
+        fh = open(path, "rb")  # noqa: SIM115 - closed below; the generator may stop early
+    except OSError as exc:
+        raise SourceError(f"cannot read RLDS shard {path}: {exc}") from exc
+    with fh:
+        offset = 0
+        while True:
+            data = _read_record(fh, path, offset)
+            if data is None:
+                return
+            yield offset, data
+            offset += _RECORD_HEADER + len(data) + _RECORD_FOOTER
 
 
 def is_rlds_dir(path: str | Path) -> bool:
@@ -113,7 +169,7 @@ class RLDSSource(TrajectorySource):
         split: str | None = None,
         episode_key: str | None = None,
     ) -> None:
-        tf, tfds, _ = _tf()
+        tfds = _tfds()
         self.root = Path(root)
         if not self.root.exists():
             raise DatasetNotFoundError(f"RLDS dataset {self.root} does not exist")
@@ -214,55 +270,66 @@ class RLDSSource(TrajectorySource):
 
     # ---- reading records
 
-    def _parser(self, keys: Sequence[str]):
-        """A function parsing serialized records into ``{key: tensor}`` for ``keys``."""
-        tf, _, example_parser = _tf()
-        serialized = self.features.get_serialized_info()
-        spec: dict = {}
+    def _decode(self, example: Any, keys: Sequence[str], where: str) -> dict[str, np.ndarray]:
+        """``{key: array}`` for ``keys`` of a parsed ``tf.train.Example`` (TFDS's layout):
+        per-step keys ``(T, *shape)``, episode-level keys ``shape``; text and images stay
+        bytes (``(T,)`` object arrays)."""
+        features = example.features.feature
+        out = {}
         for key in keys:
-            node, parts = serialized, key.split("/")
-            target = spec
-            for part in parts[:-1]:
-                node = node[part]
-                target = target.setdefault(part, {})
-            target[parts[-1]] = node[parts[-1]]
-        parser = example_parser.ExampleParser(spec)
-        leaves = {k: self._leaves[k] for k in keys}
-
-        def parse(record):
-            parsed = parser.parse_example(record)
-            out = {}
-            for key, feature in leaves.items():
-                value = parsed
-                for part in key.split("/"):
-                    value = value[part]
-                if not _is_image(feature) and key.startswith("steps/"):
-                    value = feature.decode_batch_example(value)
-                elif not _is_image(feature):
-                    value = feature.decode_example(value)
-                out[key] = value
-            out["_size"] = tf.strings.length(record)
-            return out
-
-        return parse
+            if key not in features:
+                raise SourceError(
+                    f"{where}: the record has no {key!r} (features.json declares it); "
+                    f"the record holds {', '.join(sorted(features))}"
+                )
+            feature = self._leaves[key]
+            proto = features[key]
+            kind = proto.WhichOneof("kind")
+            values = getattr(proto, kind).value if kind else []
+            per_step = key.startswith("steps/")
+            shape = tuple(getattr(feature, "shape", ()) or ())
+            dtype = np.dtype(getattr(feature, "np_dtype", object))
+            encoding = _encoding(feature)
+            if dtype.kind in "OSU" or _is_image(feature):
+                out[key] = np.asarray(list(values), dtype=object)
+            elif encoding != "none":  # each value: one step's raw (maybe zlib) bytes
+                raw = [zlib.decompress(v) if encoding == "zlib" else v for v in values]
+                cells = [np.frombuffer(v, dtype=dtype).reshape(shape) for v in raw]
+                out[key] = np.stack(cells) if per_step else cells[0]
+            else:
+                stored = np.asarray(values, dtype=np.int64 if kind == "int64_list" else None)
+                if dtype == np.uint64:
+                    stored = stored.view(np.uint64)
+                value = stored.astype(dtype, copy=False)
+                size = int(np.prod(shape)) if shape else 1
+                if per_step:
+                    if value.size % max(size, 1):
+                        raise SourceError(
+                            f"{where}: {key!r} holds {value.size} values, not a multiple of "
+                            f"its per-step shape {shape}"
+                        )
+                    out[key] = value.reshape(-1, *shape)
+                else:
+                    if value.size != size:
+                        raise SourceError(f"{where}: {key!r} holds {value.size} values")
+                    out[key] = value.reshape(shape)
+        return out
 
     def _records(self, keys: Sequence[str]) -> Iterator[tuple[int, int, int, dict]]:
-        """Yield ``(shard, position, byte offset, parsed)`` for every record of the split."""
-        tf, _, _ = _tf()
-        parse = self._parser(keys)
+        """Yield ``(shard, position, byte offset, {key: array})`` for every record."""
+        example_pb2 = _example_pb2()
         for s, path in enumerate(self.shards):
-            offset, count = 0, 0
-            dataset = tf.data.TFRecordDataset(str(path)).map(parse)
-            try:
-                for parsed in dataset.as_numpy_iterator():
-                    yield s, count, offset, parsed
-                    offset += _RECORD_HEADER + int(parsed["_size"]) + _RECORD_FOOTER
-                    count += 1
-            except tf.errors.OpError as exc:
-                raise SourceError(
-                    f"cannot read RLDS shard {path} (record {count}): "
-                    f"{type(exc).__name__}: {exc.message.splitlines()[0]}"
-                ) from None
+            count = 0
+            for offset, data in _tfrecords(path):
+                where = f"RLDS shard {path} (record {count})"
+                try:
+                    example = example_pb2.Example.FromString(data)
+                except Exception as exc:  # noqa: BLE001 - protobuf's DecodeError and kin
+                    raise SourceError(
+                        f"cannot read {where}: not a tf.train.Example ({exc})"
+                    ) from None
+                yield s, count, offset, self._decode(example, keys, where)
+                count += 1
             if count != self.shard_lengths[s]:
                 raise SourceError(
                     f"RLDS shard {path} holds {count} episodes but dataset_info.json lists "
@@ -270,20 +337,19 @@ class RLDSSource(TrajectorySource):
                 )
 
     def read_record(self, shard: int, offset: int, keys: Sequence[str]) -> dict:
-        """Parse ``keys`` of the record at byte ``offset`` of shard number ``shard``."""
-        tf, _, _ = _tf()
+        """``{key: array}`` of the record at byte ``offset`` of shard number ``shard``."""
         path = self.shards[shard]
         with open(path, "rb") as fh:
             fh.seek(offset)
-            header = fh.read(_RECORD_HEADER)
-            if len(header) != _RECORD_HEADER:
-                raise SourceError(f"RLDS shard {path}: no record at byte {offset}")
-            size = int(np.frombuffer(header[:8], dtype="<u8")[0])
-            data = fh.read(size)
-            if len(data) != size:
-                raise SourceError(f"RLDS shard {path}: record at byte {offset} is truncated")
-        parsed = self._parser(keys)(tf.constant(data))
-        return {k: v.numpy() for k, v in parsed.items() if k != "_size"}
+            data = _read_record(fh, path, offset)
+        if data is None:
+            raise SourceError(f"RLDS shard {path}: no record at byte {offset}")
+        where = f"RLDS shard {path} (record at byte {offset})"
+        try:
+            example = _example_pb2().Example.FromString(data)
+        except Exception as exc:  # noqa: BLE001
+            raise SourceError(f"cannot read {where}: not a tf.train.Example ({exc})") from None
+        return self._decode(example, keys, where)
 
     def _scanned(self) -> _Scan:
         with self._scan_lock:
@@ -497,6 +563,14 @@ class RLDSSource(TrajectorySource):
             f"<RLDSSource root={str(self.root)!r} split={self.split!r} "
             f"action_key={self.action_key!r} shards={len(self.shards)}>"
         )
+
+
+def _encoding(feature: Any) -> str:
+    """A TFDS Tensor's storage encoding: ``none``, ``bytes`` or ``zlib``."""
+    try:
+        return str(getattr(feature.to_json_content(), "encoding", "") or "none")
+    except Exception:  # noqa: BLE001 - features without a JSON form are stored plainly
+        return "none"
 
 
 def _is_image(feature: Any) -> bool:

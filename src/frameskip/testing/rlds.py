@@ -47,6 +47,7 @@ def write_rlds_dataset(
     image_formats: Mapping[str, str] | None = None,
     split: str = "train",
     episode_ids: Sequence[int] | None = None,
+    action_encoding: str = "none",
 ) -> Path:
     """Write ``trajectories`` as an RLDS dataset with TFDS; returns the builder directory.
 
@@ -57,7 +58,8 @@ def write_rlds_dataset(
     ``"png"`` (default, lossless) or ``"jpeg"``. By default step 0 has ``is_first`` and the
     last step ``is_last`` and ``is_terminal``; a trajectory's ``is_first`` / ``is_last`` /
     ``is_terminal`` (T,) arrays replace them. ``episode_ids`` (default 0..E-1) fill
-    ``episode_metadata/episode_id``.
+    ``episode_metadata/episode_id``. ``action_encoding`` is TFDS's Tensor encoding of the
+    actions: ``"none"`` (a float list), ``"bytes"`` or ``"zlib"`` (raw bytes per step).
     """
     tfds = _tfds()
     tfds.disable_progress_bar()
@@ -82,7 +84,9 @@ def write_rlds_dataset(
     if state_dim is not None:
         observation["state"] = tfds.features.Tensor(shape=(state_dim,), dtype=np.float32)
     step_features = {
-        "action": tfds.features.Tensor(shape=(action_dim,), dtype=np.float32),
+        "action": tfds.features.Tensor(
+            shape=(action_dim,), dtype=np.float32, encoding=action_encoding
+        ),
         "reward": tfds.features.Scalar(dtype=np.float32),
         "discount": tfds.features.Scalar(dtype=np.float32),
         "is_first": np.bool_,
