@@ -232,3 +232,14 @@ def test_import_frameskip_pulls_in_no_tensorflow():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_episode_ids_survive_shuffled_files(rlds):
+    source, _ = rlds
+    actions = {t.info.episode_index: t.actions for t in source.iter_trajectories()}
+    seen = []
+    for traj in load_trajectories(source, shuffle_files=True).as_numpy_iterator():
+        ep = int(traj["frameskip_episode"])
+        np.testing.assert_array_equal(traj["action"], actions[ep].astype(np.float32))
+        seen.append(ep)
+    assert sorted(seen) == sorted(actions)
