@@ -30,9 +30,12 @@ from lerobot.policies.factory import (  # noqa: E402
 
 from frameskip import Cache  # noqa: E402
 from frameskip.testing import make_lerobot_demo_dataset  # noqa: E402
-from frameskip.training import FrameSkipBatchSampler, FrameSkipDataset, RatioSchedule  # noqa: E402
-
-METADATA = ("frameskip.ratio", "frameskip.timestep", "frameskip.remapped_timestep")
+from frameskip.training import (  # noqa: E402
+    FrameSkipBatchSampler,
+    FrameSkipDataset,
+    RatioSchedule,
+    unpack_metadata,
+)
 
 
 def main() -> None:
@@ -73,7 +76,7 @@ def main() -> None:
         delta_timestamps=resolve_delta_timestamps(policy_cfg, meta),
     )
     schedule = RatioSchedule(warmup_steps=args.warmup, pruned_ratio=0.2)
-    dataset = FrameSkipDataset(base, cache, schedule=schedule)
+    dataset = FrameSkipDataset(base, cache, schedule=schedule, metadata=True)
     sampler = FrameSkipBatchSampler(
         torch.utils.data.RandomSampler(dataset), args.batch_size, schedule, dataset=dataset
     )
@@ -96,7 +99,7 @@ def main() -> None:
     step = 0
     while step < args.steps:
         for batch in loader:
-            info = {k: batch.pop(k) for k in METADATA}  # the preprocessor drops unknown keys
+            info = unpack_metadata(batch.pop("frameskip"))  # the preprocessor drops unknown keys
             loss, _ = policy.forward(preprocess(batch))
             optimizer.zero_grad()
             loss.backward()

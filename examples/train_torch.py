@@ -107,7 +107,7 @@ def main() -> None:
             optimizer.step()
             if step % 50 == 0:
                 print(
-                    f"step {step:4d}  ratio {float(batch['frameskip.ratio'][0]):.1f}  "
+                    f"step {step:4d}  ratio {loader.batch_sampler.ratio_of_batch(step):.1f}  "
                     f"loss {loss.item():.4f}"
                 )
             step += 1

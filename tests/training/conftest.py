@@ -43,3 +43,20 @@ def toy_cache(tmp_path_factory):
 @pytest.fixture(scope="session")
 def lerobot_cache(lerobot_v30_real, tmp_path_factory):
     return Cache.build(lerobot_v30_real, ratios=[0.2, 0.5], out=tmp_path_factory.mktemp("lr") / "c")
+
+
+@pytest.fixture(scope="session")
+def lerobot_images_real(tmp_path_factory, hf_offline):
+    """A LeRobot v3.0 dataset made by the real ``lerobot`` with PNG image frames (no video)."""
+    pytest.importorskip("lerobot")
+    from frameskip.testing import make_lerobot_demo_dataset
+
+    root = tmp_path_factory.mktemp("images") / "pick_place"
+    return make_lerobot_demo_dataset(root, n_episodes=4, seed=3, use_videos=False)
+
+
+@pytest.fixture(scope="session")
+def lerobot_images_cache(lerobot_images_real, tmp_path_factory):
+    return Cache.build(
+        lerobot_images_real, ratios=[0.2, 0.5], out=tmp_path_factory.mktemp("lri") / "c"
+    )

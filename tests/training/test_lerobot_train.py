@@ -45,14 +45,14 @@ def test_lerobot_train_script_fetches_scheduled_ratios(lerobot_v30_real, lerobot
         import json, sys
         from frameskip.training import dataset as ds_mod
         from frameskip.training.lerobot_train import main
-        original = ds_mod.FrameSkipDataset.__getitem__
-        def recording(self, item):
-            sample = original(self, item)
+        original = ds_mod.FrameSkipDataset.__getitems__
+        def recording(self, items):
+            samples = original(self, items)
             with open({str(record)!r}, "a") as fh:
-                fh.write(json.dumps([sample["frameskip.index"], sample["frameskip.ratio"],
-                                     sample["frameskip.remapped_index"]]) + "\\n")
-            return sample
-        ds_mod.FrameSkipDataset.__getitem__ = recording
+                for (index, ratio), sample in zip(items, samples):
+                    fh.write(json.dumps([int(index), float(ratio), int(sample["index"])]) + "\\n")
+            return samples
+        ds_mod.FrameSkipDataset.__getitems__ = recording
         main(sys.argv[1:])
         """
     )
@@ -84,4 +84,7 @@ def test_lerobot_train_script_fetches_scheduled_ratios(lerobot_v30_real, lerobot
     for step in range(4):
         batch = fetched[step * 4 : step * 4 + 4]
         assert {r for _, r, _ in batch} == {schedule.ratio(step)}
+    # Each item is the frame the cache retains for it (LeRobot's own global ``index``).
+    for i, r, j in fetched:
+        assert j == (i if r == 1.0 else lerobot_cache.remap_global(i, r)), (i, r, j)
     assert any(i != j for i, r, j in fetched[4:16] if r == 0.2)  # pruned batches do remap

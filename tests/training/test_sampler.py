@@ -9,9 +9,20 @@ import pytest
 import torch
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 
-from frameskip.training import FrameSkipBatchSampler, FrameSkipDataset, RatioSchedule
+from frameskip.training import (
+    FrameSkipBatchSampler,
+    FrameSkipDataset,
+    RatioSchedule,
+    unpack_metadata,
+)
+from frameskip.training.dataset import METADATA_KEY
 
 SCHEDULE = RatioSchedule(warmup_steps=3, pruned_ratio=0.2, pruned_batches=2, full_batches=1)
+
+
+def loaded(batch):
+    """Positions a batch was loaded from (its metadata)."""
+    return unpack_metadata(batch[METADATA_KEY])["frameskip.remapped_index"].tolist()
 
 
 def test_batches_carry_the_schedule_ratio():
@@ -42,7 +53,7 @@ def test_accumulation_and_batches_per_step():
 
 def test_workers_prefetching_and_persistent_workers_apply_the_right_ratio(toy_cache):
     cache, toy = toy_cache
-    ds = FrameSkipDataset(toy, cache)
+    ds = FrameSkipDataset(toy, cache, metadata=True)
     bs = FrameSkipBatchSampler(RandomSampler(ds), 7, SCHEDULE, dataset=ds)
     loader = DataLoader(
         ds, batch_sampler=bs, num_workers=2, persistent_workers=True, prefetch_factor=4
@@ -51,27 +62,29 @@ def test_workers_prefetching_and_persistent_workers_apply_the_right_ratio(toy_ca
     for _ in range(3):
         for batch in loader:
             expected = SCHEDULE.ratio(n)
-            assert torch.all(batch["frameskip.ratio"] == expected), n
-            remapped = ds.remap_index(batch["frameskip.index"].numpy(), expected)
-            assert batch["frameskip.remapped_index"].tolist() == remapped.tolist()
+            info = unpack_metadata(batch[METADATA_KEY])
+            assert torch.all(info["frameskip.ratio"] == expected), n
+            # What was loaded, from the base's own item, against the cache's own remap.
+            episodes = batch["episode"].numpy()
+            frames = cache.global_from[episodes] + batch["t"].numpy()
+            requested = info["frameskip.index"].numpy()
+            want = requested if expected == 1.0 else cache.remap_global(requested, expected)
+            assert frames.tolist() == list(want), n
             n += 1
     assert n == 3 * len(bs)
 
 
 def test_element_sampler_reforms_the_same_batches(toy_cache):
     cache, toy = toy_cache
-    ds = FrameSkipDataset(toy, cache)
+    ds = FrameSkipDataset(toy, cache, metadata=True)
     a = FrameSkipBatchSampler(
         RandomSampler(ds, generator=torch.Generator().manual_seed(3)), 6, SCHEDULE
     )
     b = FrameSkipBatchSampler(
         RandomSampler(ds, generator=torch.Generator().manual_seed(3)), 6, SCHEDULE
     )
-    by_batch = [x["frameskip.remapped_index"].tolist() for x in DataLoader(ds, batch_sampler=a)]
-    by_element = [
-        x["frameskip.remapped_index"].tolist()
-        for x in DataLoader(ds, batch_size=6, sampler=b.elements())
-    ]
+    by_batch = [loaded(x) for x in DataLoader(ds, batch_sampler=a)]
+    by_element = [loaded(x) for x in DataLoader(ds, batch_size=6, sampler=b.elements())]
     assert by_batch == by_element and len(b.elements()) == len(ds)
 
 
@@ -113,15 +126,19 @@ def test_resume_mid_epoch_reproduces_batches_and_ratios(kind, stop):
     resumed.load_state_dict(state)
     rest = list(resumed)  # the remainder of the interrupted epoch
     assert rest, "the interrupted epoch must have batches left"
+    # The resumed epoch ends where the original one did, with nothing lost or repeated.
+    per_epoch = len(original)
+    assert per_epoch in (8, 16)  # 61 indices (31 on one of 2 ranks) in batches of 4
+    assert len(seen) + len(rest) == per_epoch * max(1, -(-stop // per_epoch))
     assert seen + rest == full[: len(seen) + len(rest)]
 
 
 def test_resume_from_the_trained_step_under_prefetching(toy_cache):
     cache, toy = toy_cache
-    ds = FrameSkipDataset(toy, cache)
+    ds = FrameSkipDataset(toy, cache, metadata=True)
     torch.manual_seed(7)
     reference = [
-        x["frameskip.remapped_index"].tolist()
+        loaded(x)
         for x in DataLoader(ds, batch_sampler=FrameSkipBatchSampler(RandomSampler(ds), 5, SCHEDULE))
     ]
     torch.manual_seed(7)
@@ -129,7 +146,7 @@ def test_resume_from_the_trained_step_under_prefetching(toy_cache):
     loader = DataLoader(ds, batch_sampler=bs, num_workers=2, prefetch_factor=3)
     trained = []
     for batch in loader:
-        trained.append(batch["frameskip.remapped_index"].tolist())
+        trained.append(loaded(batch))
         if len(trained) == 10:
             break
     assert bs.step > 10  # the loader fetched ahead
@@ -137,7 +154,7 @@ def test_resume_from_the_trained_step_under_prefetching(toy_cache):
     torch.manual_seed(99)
     again = FrameSkipBatchSampler(RandomSampler(ds), 5, SCHEDULE)
     again.load_state_dict(state)
-    rest = [x["frameskip.remapped_index"].tolist() for x in DataLoader(ds, batch_sampler=again)]
+    rest = [loaded(x) for x in DataLoader(ds, batch_sampler=again)]
     assert trained + rest == reference
 
 

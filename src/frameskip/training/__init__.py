@@ -5,6 +5,7 @@ from frameskip.training.dataset import (
     FrameSkipConcatDataset,
     FrameSkipDataset,
     layout_of,
+    unpack_metadata,
 )
 from frameskip.training.sampler import ElementSampler, FrameSkipBatchSampler
 from frameskip.training.schedule import RatioSchedule
@@ -17,4 +18,5 @@ __all__ = [
     "FrameSkipDataset",
     "RatioSchedule",
     "layout_of",
+    "unpack_metadata",
 ]

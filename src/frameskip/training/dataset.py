@@ -5,7 +5,13 @@ timestep t; the first retained timestep >= t of that episode at the active ratio
 episode's last retained one) is loaded through ``base[...]``, so the base's transforms,
 ``delta_timestamps`` / action chunks and collation are unchanged. A retained frame is
 therefore drawn in proportion to the gap before it. The model, loss and inference are
-untouched.
+untouched. At ratio 1.0 without metadata an item *is* the base's item.
+
+Optional metadata (``metadata=True``) travels as one small float64 tensor per item under
+the key ``"frameskip"`` (a (B, 5) tensor in a batch), columns in :data:`METADATA_FIELDS`
+order: ratio, requested timestep, loaded timestep, requested position, loaded position
+(float64 holds every integer below 2**53 exactly). :func:`unpack_metadata` turns it into
+named tensors.
 
 Episode boundaries come from the base through a small protocol, checked in this order:
 
@@ -30,11 +36,13 @@ import torch
 from frameskip.cache import Cache, CacheMismatchError
 from frameskip.prune import check_ratio
 
+METADATA_KEY = "frameskip"
 RATIO_KEY = "frameskip.ratio"
 TIMESTEP_KEY = "frameskip.timestep"
 REMAPPED_TIMESTEP_KEY = "frameskip.remapped_timestep"
 INDEX_KEY = "frameskip.index"
 REMAPPED_INDEX_KEY = "frameskip.remapped_index"
+METADATA_FIELDS = (RATIO_KEY, TIMESTEP_KEY, REMAPPED_TIMESTEP_KEY, INDEX_KEY, REMAPPED_INDEX_KEY)
 
 PROTOCOL_HELP = (
     "FrameSkipDataset needs the base dataset's episode boundaries: pass "
@@ -99,6 +107,24 @@ def layout_of(base: Any) -> EpisodeLayout:
     raise TypeError(f"{PROTOCOL_HELP}; got {type(base).__name__}")
 
 
+def unpack_metadata(metadata: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Named columns of a ``"frameskip"`` metadata tensor ((5,) per item or (B, 5) batched).
+
+    Returns ``{RATIO_KEY: float64, TIMESTEP_KEY, REMAPPED_TIMESTEP_KEY, INDEX_KEY,
+    REMAPPED_INDEX_KEY: int64}``, each of shape () or (B,).
+    """
+    metadata = torch.as_tensor(metadata)
+    if metadata.shape[-1:] != (len(METADATA_FIELDS),):
+        raise ValueError(
+            f"a frameskip metadata tensor has {len(METADATA_FIELDS)} columns "
+            f"({', '.join(METADATA_FIELDS)}); got shape {tuple(metadata.shape)}"
+        )
+    out = {RATIO_KEY: metadata[..., 0].to(torch.float64)}
+    for column, key in enumerate(METADATA_FIELDS[1:], start=1):
+        out[key] = metadata[..., column].to(torch.int64)
+    return out
+
+
 class FrameSkipDataset(torch.utils.data.Dataset):
     """Wraps ``base`` so that item ``(i, ratio)`` loads the retained frame for position i.
 
@@ -112,11 +138,21 @@ class FrameSkipDataset(torch.utils.data.Dataset):
         default_ratio: ratio of a plain integer index (default 1.0: the base unchanged).
         verify: for a LeRobotDataset, compare the dataset's fingerprint with the cache's
             (reads the action column once); always compare episode lengths.
+        metadata: add the ``"frameskip"`` metadata tensor (module docstring) to every item.
+            Off by default: the wrapper is then invisible (at r = 1.0 an item equals the
+            base's, key for key), nothing extra crosses from the DataLoader workers, and
+            LeRobot's preprocessor would drop an unknown key anyway; the batch's ratio is
+            known from the sampler (``FrameSkipBatchSampler.ratio_of_batch``). Turn it on to
+            log which frames were loaded.
+        frames: a retained-frame store (:class:`frameskip.framestore.FrameStore` or its
+            path, from ``frameskip materialize``) for a LeRobotDataset base: images of
+            pruned items come from it instead of the video decoder when it holds them.
 
-    Items are the base's items (dicts) plus ``frameskip.ratio``, ``frameskip.timestep``
-    (requested), ``frameskip.remapped_timestep`` (loaded), ``frameskip.index`` and
-    ``frameskip.remapped_index`` (dataset positions). A base whose items are not dicts gives
-    ``(item, metadata)``.
+    Indexing follows the base: an integer (also negative, numpy or 0-d torch integer), a
+    slice (a list of items) or ``(index, ratio)``; a bad index raises the base's own error.
+    ``__getitems__`` loads a whole batch (what ``torch.utils.data`` calls with a batch
+    sampler): one vectorised remap, then the base's own ``__getitems__`` when it has one.
+    A base whose items are not dicts gives ``(item, metadata)`` with metadata on.
     """
 
     def __init__(
@@ -129,12 +165,15 @@ class FrameSkipDataset(torch.utils.data.Dataset):
         schedule: Any = None,
         default_ratio: float = 1.0,
         verify: bool = True,
+        metadata: bool = False,
+        frames: Any = None,
     ) -> None:
         self.base = base
         self.cache = cache if isinstance(cache, Cache) else Cache.load(cache)
         self.layout = EpisodeLayout.of(episodes) if episodes is not None else layout_of(base)
         self.ratio_map = {check_ratio(k): check_ratio(v) for k, v in (ratio_map or {}).items()}
         self.default_ratio = check_ratio(default_ratio)
+        self.metadata = bool(metadata)
         self._length = len(base)
         last = self.layout.starts[-1] + self.layout.lengths[-1]
         if last > self._length:
@@ -147,6 +186,11 @@ class FrameSkipDataset(torch.utils.data.Dataset):
         self.check_ratios([self.default_ratio])
         if schedule is not None:
             self.check_ratios(schedule.ratios)
+        self.store = None
+        if frames is not None:
+            from frameskip.framestore import StoreServer
+
+            self.store = StoreServer(frames, base, self.cache, self.layout)
 
     # -- validation ---------------------------------------------------------------------------
     def _match_cache(self, verify: bool) -> np.ndarray:
@@ -190,28 +234,18 @@ class FrameSkipDataset(torch.utils.data.Dataset):
 
     # -- remapping ----------------------------------------------------------------------------
     def _kept_positions(self, ratio: float) -> tuple[np.ndarray, np.ndarray]:
-        """Retained frames at ``ratio`` as dataset positions (sorted) and each episode's last
-        slot in that array."""
+        """Retained frames at ``ratio`` as dataset positions (sorted, (K,) int64) and each
+        episode's last slot in that array ((E,) int64)."""
         if ratio not in self._kept:
             self._require_cached(ratio)
-            cache, layout, rows = self.cache, self.layout, self._cache_rows
-            frames, offsets = cache._frames[ratio], cache._frame_offsets[ratio]
-            same_space = (
-                rows.size == cache.episodes.size
-                and np.array_equal(rows, np.arange(rows.size))
-                and np.array_equal(layout.starts, cache.global_from)
-            )
-            if same_space:  # positions are the cache's global indices: share the mapped file
-                kept = frames
-                ends = np.asarray(offsets[1:]) - 1
-            else:
-                lo, hi = np.asarray(offsets[rows]), np.asarray(offsets[rows + 1])
-                counts = hi - lo
-                take = np.repeat(lo - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
-                shift = np.repeat(layout.starts - cache.global_from[rows], counts)
-                kept = np.asarray(frames[take], dtype=np.int64) + shift
-                ends = np.cumsum(counts) - 1
-            self._kept[ratio] = (kept, ends)
+            view = self.cache.view(ratio)
+            rows = self._cache_rows
+            lo, hi = view.offsets[rows], view.offsets[rows + 1]
+            counts = hi - lo
+            first = np.cumsum(counts) - counts
+            take = np.repeat(lo - first, counts) + np.arange(int(counts.sum()))
+            kept = view.indices[take] + np.repeat(self.layout.starts, counts)
+            self._kept[ratio] = (kept.astype(np.int64), np.cumsum(counts) - 1)
         return self._kept[ratio]
 
     def resolve_ratio(self, ratio: float) -> float:
@@ -223,19 +257,20 @@ class FrameSkipDataset(torch.utils.data.Dataset):
         """Dataset position(s) actually loaded for ``index`` at ``ratio``; vectorised."""
         if isinstance(index, (int, np.integer)):
             return self._remap_one(int(index), self.resolve_ratio(ratio))[0]
-        ratio = self.resolve_ratio(ratio)
         idx = np.asarray(index, dtype=np.int64)
-        if np.any((idx < 0) | (idx >= self._length)):
-            bad = int(np.ravel(idx)[np.argmax(np.ravel((idx < 0) | (idx >= self._length)))])
+        out_of_range = (idx < 0) | (idx >= self._length)
+        if np.any(out_of_range):
+            bad = int(np.ravel(idx)[np.argmax(np.ravel(out_of_range))])
             raise IndexError(f"index {bad} is out of range for a dataset of {self._length} items")
+        return self._remap_array(idx, self.resolve_ratio(ratio))
+
+    def _remap_array(self, idx: np.ndarray, ratio: float) -> np.ndarray:
         if ratio == 1.0:
             return idx
         episode = np.searchsorted(self.layout.starts, idx, side="right") - 1
         kept, ends = self._kept_positions(ratio)
-        # Query in the array's own dtype: a mixed-dtype searchsorted converts the whole
-        # (memory-mapped) array on every call.
-        slot = np.minimum(np.searchsorted(kept, idx.astype(kept.dtype), side="left"), ends[episode])
-        return np.asarray(kept[slot], dtype=np.int64)
+        slot = np.minimum(np.searchsorted(kept, idx, side="left"), ends[episode])
+        return kept[slot]
 
     def _remap_one(self, index: int, ratio: float) -> tuple[int, int]:
         """(loaded position, start of its episode) for one position: the per-item path
@@ -250,31 +285,128 @@ class FrameSkipDataset(torch.utils.data.Dataset):
         slot = min(bisect.bisect_left(kept, index), int(ends[episode]))
         return int(kept[slot]), start
 
+    # -- indexing as the base does it -----------------------------------------------------------
+    def _split(self, item) -> tuple[Any, float]:
+        if isinstance(item, tuple):
+            if len(item) != 2:
+                raise TypeError(
+                    f"a FrameSkipDataset item is an index or (index, ratio), got a tuple of "
+                    f"{len(item)}"
+                )
+            return item
+        return item, self.default_ratio
+
+    def _position(self, index) -> int:
+        """The position of an integer index (negative counts from the end); any other index
+        raises the base's own error for it (TypeError / IndexError if the base has none)."""
+        if isinstance(index, (int, np.integer)) and not isinstance(index, bool):
+            value = int(index)
+        elif (
+            isinstance(index, torch.Tensor)
+            and index.ndim == 0
+            and not (index.is_floating_point() or index.is_complex() or index.dtype == torch.bool)
+        ):
+            value = int(index)
+        else:
+            self._raise_as_base(
+                index,
+                TypeError(
+                    f"a FrameSkipDataset index is an integer or a slice, got {type(index).__name__}"
+                ),
+            )
+        position = value + self._length if value < 0 else value
+        if not 0 <= position < self._length:
+            self._raise_as_base(
+                value,
+                IndexError(f"index {value} is out of range for a dataset of {self._length} items"),
+            )
+        return position
+
+    def _raise_as_base(self, index, fallback: Exception):
+        """Raise what ``base[index]`` raises; ``fallback`` if it accepts the index."""
+        try:
+            self.base[index]
+        except Exception as error:  # noqa: BLE001 - the base's own error, whatever it is
+            raise error from None
+        raise fallback
+
     # -- Dataset ------------------------------------------------------------------------------
     def __len__(self) -> int:
         return self._length
 
     def __getitem__(self, item):
-        if isinstance(item, tuple):
-            index, ratio = item
-        else:
-            index, ratio = item, self.default_ratio
-        index = int(index)
-        if index < 0:
-            index += self._length  # as a list would, so IndexError matches the base
+        index, ratio = self._split(item)
+        if isinstance(index, slice):
+            positions = range(*index.indices(self._length))
+            return self.__getitems__([(i, ratio) for i in positions]) if positions else []
+        position = self._position(index)
         ratio = self.resolve_ratio(ratio)
-        remapped, start = self._remap_one(index, ratio)
-        sample = self.base[remapped]
-        meta = {
-            RATIO_KEY: ratio,
-            TIMESTEP_KEY: index - start,
-            REMAPPED_TIMESTEP_KEY: remapped - start,
-            INDEX_KEY: index,
-            REMAPPED_INDEX_KEY: remapped,
-        }
+        if ratio == 1.0 and not self.metadata:
+            return self._load([position], ratio)[0]
+        remapped, start = self._remap_one(position, ratio)
+        sample = self._load([remapped], ratio)[0]
+        if not self.metadata:
+            return sample
+        meta = torch.tensor(
+            [ratio, position - start, remapped - start, position, remapped], dtype=torch.float64
+        )
+        return self._with_metadata(sample, meta)
+
+    def __getitems__(self, items: Sequence) -> list:
+        """Items of a whole batch (``int``s or ``(index, ratio)`` pairs), in order."""
+        pairs = [self._split(item) for item in items]
+        positions = np.fromiter((self._position(i) for i, _ in pairs), np.int64, len(pairs))
+        ratios = [self.resolve_ratio(r) for _, r in pairs]
+        remapped = positions.copy()
+        groups: dict[float, np.ndarray] = {}
+        for ratio in set(ratios):
+            sel = np.fromiter((r == ratio for r in ratios), bool, len(ratios))
+            groups[ratio] = np.flatnonzero(sel)
+            if ratio != 1.0:
+                remapped[sel] = self._remap_array(positions[sel], ratio)
+        if len(groups) == 1:
+            samples = self._load(remapped.tolist(), ratios[0])
+        else:
+            samples = [None] * len(pairs)
+            for ratio, where in groups.items():
+                for k, sample in zip(where.tolist(), self._load(remapped[where].tolist(), ratio)):
+                    samples[k] = sample
+        if not self.metadata:
+            return samples
+        starts = self.layout.starts[np.searchsorted(self.layout.starts, positions, "right") - 1]
+        meta = torch.from_numpy(
+            np.stack(
+                [
+                    np.asarray(ratios, dtype=np.float64),
+                    positions - starts,
+                    remapped - starts,
+                    positions,
+                    remapped,
+                ],
+                axis=1,
+            ).astype(np.float64)
+        )
+        return [self._with_metadata(s, m) for s, m in zip(samples, meta)]
+
+    def _load(self, positions: list[int], ratio: float) -> list:
+        """The base's items at ``positions``; a pruned batch's images from the store."""
+        if self.store is not None and (ratio != 1.0 or self.store.resizes):
+            with self.store.serving():
+                return self._fetch(positions)
+        return self._fetch(positions)
+
+    def _fetch(self, positions: list[int]) -> list:
+        many = getattr(self.base, "__getitems__", None)
+        if many is not None and len(positions) > 1:
+            return list(many(positions))
+        base = self.base
+        return [base[p] for p in positions]
+
+    @staticmethod
+    def _with_metadata(sample, meta: torch.Tensor):
         if isinstance(sample, dict):
             sample = dict(sample)
-            sample.update(meta)
+            sample[METADATA_KEY] = meta
             return sample
         return sample, meta
 
@@ -315,6 +447,13 @@ class FrameSkipConcatDataset(torch.utils.data.ConcatDataset):
 
     def __getitem__(self, item):
         index, ratio = item if isinstance(item, tuple) else (item, None)
+        if isinstance(index, slice):
+            return [
+                self[(i, ratio) if ratio is not None else i]
+                for i in range(*index.indices(len(self)))
+            ]
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer, torch.Tensor)):
+            raise TypeError(f"a dataset index is an integer or a slice, got {type(index).__name__}")
         index = int(index)
         if index < 0:
             index += len(self)
