@@ -391,8 +391,66 @@ def _print_summary(cache, elapsed: float | None = None) -> None:
 def info(cache_dir):
     """Describe a cache: dataset, config, ratios, achieved ratios, failures."""
     from frameskip.cache import Cache
+    from frameskip.framestore import describe, stores_of
 
-    _print_summary(Cache.load(cache_dir))
+    cache = Cache.load(cache_dir)
+    _print_summary(cache)
+    for store in stores_of(cache):
+        console.print(f"frame store {describe(store)}")
+
+
+@main.command()
+@click.argument("cache_dir", type=click.Path(exists=True, file_okay=False))
+@click.option("--ratio", required=True, type=float, help="The pruned ratio to serve (cached).")
+@click.option("--camera", "cameras", multiple=True, help="Video key (repeat; default: all).")
+@click.option("--size", type=click.IntRange(min=1), help="Resize frames: shorter side, pixels.")
+@click.option(
+    "--delta-indices",
+    default="0",
+    show_default=True,
+    help="Frame offsets the cameras' delta_timestamps reach, e.g. '-1,0'.",
+)
+@click.option("--dataset", type=click.Path(exists=True, file_okay=False), help="Dataset root.")
+@click.option("--out", type=click.Path(file_okay=False), help="Default: <cache>.frames-r<ratio>.")
+@click.option("--force", is_flag=True, help="Rebuild / replace an existing store.")
+def materialize(cache_dir, ratio, cameras, size, delta_indices, dataset, out, force):
+    """Decode once the frames pruned batches can load into a memory-mapped frame store."""
+    from frameskip.cache import Cache
+    from frameskip.framestore import build_store, describe, open_lerobot
+
+    cache = Cache.load(cache_dir)
+    with _quiet_native_output():
+        if dataset is not None:
+            from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+            base = LeRobotDataset(f"frameskip/{Path(dataset).name}", root=dataset)
+        else:
+            base = open_lerobot(cache)
+        report = build_store(
+            cache,
+            ratio,
+            dataset=base,
+            cameras=cameras or None,
+            delta_indices=_parse_dims(delta_indices),
+            size=size,
+            out=out,
+            force=force,
+        )
+    videos = sum(
+        (Path(base.root) / f).stat().st_size
+        for f in {
+            str(base.meta.get_video_file_path(e, k))
+            for e in range(base.meta.total_episodes)
+            for k in report.cameras
+        }
+    )
+    state = f"built in {report.seconds:.1f} s" if report.rebuilt else "up to date (kept)"
+    console.print(f"frame store {describe(report.path)}")
+    console.print(
+        f"{state}: {report.bytes / 2**20:,.1f} MiB = {report.bytes / max(videos, 1):.1f}x the "
+        f"videos ({videos / 2**20:,.1f} MiB), {report.bytes / max(report.full_bytes, 1):.0%} of "
+        f"all frames decoded ({report.full_bytes / 2**20:,.1f} MiB)"
+    )
 
 
 @main.command()

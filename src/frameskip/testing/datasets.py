@@ -227,6 +227,7 @@ def make_lerobot_demo_dataset(
     image_size: int = 64,
     fps: int = 10,
     use_videos: bool = True,
+    extra_cameras: Sequence[str] = (),
 ) -> Path:
     """Create a LeRobot v3.0 pick-and-place dataset at ``root`` with the real ``lerobot``.
 
@@ -234,7 +235,9 @@ def make_lerobot_demo_dataset(
     dim is the 0/1 gripper command) and one camera ``observation.images.front``
     (``image_size`` square, AV1 video if ``use_videos`` else PNG images), plus a task
     string per episode. The actions equal ``make_pick_place_trajectories(n_episodes,
-    seed, fps)``. ``root`` must not exist (or be an empty directory). Needs
+    seed, fps)``. Each of ``extra_cameras`` (e.g. ``"observation.images.wrist"``) is another
+    camera of the same size showing a mirrored, colour-inverted view. ``root`` must not
+    exist (or be an empty directory). Needs
     ``pip install 'frameskip[lerobot]'`` (Python >= 3.12); works offline.
     """
     try:
@@ -261,6 +264,8 @@ def make_lerobot_demo_dataset(
             "names": ["height", "width", "channels"],
         },
     }
+    for key in extra_cameras:
+        features[key] = dict(features[CAMERA_KEY])
     ds = LeRobotDataset.create(
         repo_id="frameskip/demo_pick_place",
         fps=int(fps),
@@ -278,6 +283,9 @@ def make_lerobot_demo_dataset(
                         "observation.state": ep["state"][t],
                         "action": ep["actions"][t],
                         CAMERA_KEY: frames[t],
+                        **{
+                            k: np.ascontiguousarray(255 - frames[t][:, ::-1]) for k in extra_cameras
+                        },
                         "task": ep["task"],
                     }
                 )

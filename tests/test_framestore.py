@@ -1,0 +1,288 @@
+"""The retained-frame store against a real two-camera AV1 LeRobotDataset."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("lerobot")
+
+from lerobot.datasets import dataset_reader  # noqa: E402
+from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
+
+from frameskip import Cache  # noqa: E402
+from frameskip.framestore import (  # noqa: E402
+    FrameStore,
+    StoreError,
+    StoreMismatchError,
+    build_store,
+    default_store_path,
+    needed_frames,
+    resize,
+    stores_of,
+)
+from frameskip.training import (  # noqa: E402
+    FrameSkipBatchSampler,
+    FrameSkipDataset,
+    RatioSchedule,
+    unpack_metadata,
+)
+
+FRONT, WRIST = "observation.images.front", "observation.images.wrist"
+DELTA = {"action": [0.0, 0.1, 0.2], FRONT: [-0.1, 0.0], WRIST: [-0.1, 0.0]}
+
+
+@pytest.fixture(scope="module")
+def two_cameras(tmp_path_factory, hf_offline):
+    from frameskip.testing import make_lerobot_demo_dataset
+
+    root = tmp_path_factory.mktemp("cams") / "pick_place"
+    make_lerobot_demo_dataset(root, n_episodes=4, seed=5, image_size=48, extra_cameras=[WRIST])
+    cache = Cache.build(root, ratios=[0.2, 0.5], out=root.parent / "cache")
+    return root, cache
+
+
+@pytest.fixture(scope="module")
+def store(two_cameras):
+    root, cache = two_cameras
+    report = build_store(cache, 0.2, delta_indices=[-1, 0])
+    assert report.rebuilt and report.path == default_store_path(cache, 0.2)
+    return FrameStore.load(report.path)
+
+
+def open_base(root, **kw):
+    return LeRobotDataset("demo/cams", root=root, **kw)
+
+
+def assert_same_item(item, reference):
+    assert list(item) == list(reference)
+    for key, value in reference.items():
+        if isinstance(value, torch.Tensor):
+            got = item[key]
+            assert got.dtype == value.dtype and got.shape == value.shape, key
+            assert torch.equal(got, value), key
+        else:
+            assert item[key] == value, key
+
+
+class CountingDecoder:
+    """Counts LeRobot's video decoder calls (the real decoder still runs)."""
+
+    def __init__(self, monkeypatch):
+        self.calls = 0
+        original = dataset_reader.decode_video_frames
+
+        def counting(*args, **kwargs):
+            self.calls += 1
+            return original(*args, **kwargs)
+
+        monkeypatch.setattr(dataset_reader, "decode_video_frames", counting)
+
+
+def test_needed_frames_are_retained_frames_and_their_offsets():
+    got = needed_frames(np.array([0, 4, 9]), 10, [-1, 0, 2])
+    assert got.tolist() == [0, 2, 3, 4, 6, 8, 9]
+
+
+def test_store_holds_what_pruned_batches_load_and_little_more(two_cameras, store):
+    root, cache = two_cameras
+    assert store.cameras == [FRONT, WRIST] and store.ratio == 0.2
+    assert store.camera(FRONT).dtype == np.uint8 and store.camera(FRONT).shape[1:] == (3, 48, 48)
+    expected = []
+    for row, ep in enumerate(cache.episodes.tolist()):
+        frames = needed_frames(cache.retained(ep, 0.2), int(cache.lengths[row]), [-1, 0])
+        expected += (int(cache.global_from[row]) + frames).tolist()
+    assert store.positions.tolist() == expected
+    share = store.positions.size / cache.num_frames
+    kept = sum(cache.retained(e, 0.2).size for e in cache.episodes.tolist()) / cache.num_frames
+    assert kept <= share <= 2 * kept + 0.05  # retained frames plus their previous frames
+
+
+def test_pruned_items_come_from_the_store_equal_to_the_base(two_cameras, store, monkeypatch):
+    root, cache = two_cameras
+    base = open_base(root, delta_timestamps=DELTA)
+    ds = FrameSkipDataset(base, cache, frames=store.path)
+    decoder = CountingDecoder(monkeypatch)
+    indices = list(range(0, len(base), 3))
+    pruned = ds.__getitems__([(i, 0.2) for i in indices])
+    assert decoder.calls == 0  # every image of the pruned batch came from the store
+    for i, item in zip(indices, pruned):
+        assert_same_item(item, base[ds.remap_index(i, 0.2)])
+    decoder.calls = 0
+    full = ds.__getitems__([(i, 1.0) for i in indices[:5]])
+    assert decoder.calls == 2 * 5  # full-frame batches decode as before (2 cameras)
+    for i, item in zip(indices[:5], full):
+        assert_same_item(item, base[i])
+    # uint8 output and image transforms are the base's too.
+    flipped = open_base(root, delta_timestamps=DELTA, image_transforms=lambda x: x.flip(-1))
+    ds = FrameSkipDataset(flipped, cache, frames=store)
+    for i in (1, 17, len(base) - 1):
+        assert_same_item(ds[(i, 0.2)], flipped[ds.remap_index(i, 0.2)])
+
+
+def test_frames_outside_the_store_are_decoded(two_cameras, tmp_path, monkeypatch):
+    root, cache = two_cameras
+    only_current = build_store(cache, 0.2, cameras=[FRONT], out=tmp_path / "front")
+    assert only_current.cameras == [FRONT]
+    base = open_base(root, delta_timestamps=DELTA)  # wants frame t - 1 too, and the wrist
+    ds = FrameSkipDataset(base, cache, frames=only_current.path)
+    decoder = CountingDecoder(monkeypatch)
+    indices = list(range(1, len(base), 7))
+    for i, item in zip(indices, ds.__getitems__([(i, 0.2) for i in indices])):
+        assert_same_item(item, base[ds.remap_index(i, 0.2)])
+    assert decoder.calls >= len(indices)  # wrist always, front when t - 1 is not stored
+    # A store at another ratio holds some of the frames: the rest decode, values equal.
+    ds = FrameSkipDataset(base, cache, frames=only_current.path)
+    for i in (0, 5, 40):
+        assert_same_item(ds[(i, 0.5)], base[ds.remap_index(i, 0.5)])
+
+
+def test_dataloader_with_persistent_workers_and_resume(two_cameras, store):
+    root, cache = two_cameras
+    base = open_base(root, delta_timestamps=DELTA)
+    ds = FrameSkipDataset(base, cache, frames=store, metadata=True)
+    assert pickle.loads(pickle.dumps(ds)).store.store.positions.size == store.positions.size
+    schedule = RatioSchedule(warmup_steps=1, pruned_batches=2, full_batches=1)
+    sampler = FrameSkipBatchSampler(list(range(0, len(ds), 2)), 6, schedule)
+    loader = torch.utils.data.DataLoader(
+        ds, batch_sampler=sampler, num_workers=2, persistent_workers=True
+    )
+    seen = []
+    for _ in range(2):
+        for batch in loader:
+            info = unpack_metadata(batch.pop("frameskip"))
+            reference = torch.utils.data.default_collate(
+                [base[j] for j in info["frameskip.remapped_index"].tolist()]
+            )
+            assert_same_item(batch, reference)
+            seen.append(float(info["frameskip.ratio"][0]))
+    assert seen == [float(schedule.ratio(n)) for n in range(len(seen))] and 0.2 in seen
+    state = sampler.state_dict(step=4)
+    again = FrameSkipBatchSampler(list(range(0, len(ds), 2)), 6, schedule)
+    again.load_state_dict(state)
+    resumed = torch.utils.data.DataLoader(ds, batch_sampler=again, num_workers=2)
+    first = next(iter(resumed))
+    assert float(unpack_metadata(first["frameskip"])["frameskip.ratio"][0]) == schedule.ratio(4)
+
+
+def test_resized_store_resizes_every_batch_alike(two_cameras, tmp_path):
+    root, cache = two_cameras
+    small = build_store(cache, 0.2, size=32, out=tmp_path / "small")
+    assert FrameStore.load(small.path).camera(WRIST).shape[1:] == (3, 32, 32)
+    base = open_base(root)
+    ds = FrameSkipDataset(base, cache, frames=small.path)
+    uint8 = open_base(root, return_uint8=True)
+    for ratio in (0.2, 1.0):
+        for i in (3, 30):
+            item = ds[(i, ratio)]
+            j = ds.remap_index(i, ratio)
+            want = resize(uint8[j][FRONT][None], 32)[0]
+            assert item[FRONT].dtype == torch.float32 and item[FRONT].shape == (3, 32, 32)
+            assert torch.equal(item[FRONT], (want / 255.0).type(torch.float32))
+
+
+def test_mismatches_are_refused_naming_what_differs(two_cameras, store, tmp_path):
+    root, cache = two_cameras
+    with pytest.raises(StoreMismatchError, match='decoder.backend: store "torchcodec"'):
+        FrameSkipDataset(open_base(root, video_backend="pyav"), cache, frames=store)
+    with pytest.raises(StoreMismatchError, match="decoder.tolerance_s"):
+        FrameSkipDataset(open_base(root, tolerance_s=0.05), cache, frames=store)
+    other = Cache.build(root, ratios=[0.2], out=tmp_path / "other", config="random")
+    assert other.config_hash != cache.config_hash
+    with pytest.raises(StoreMismatchError, match="cache.config_hash: store"):
+        FrameSkipDataset(open_base(root), other, frames=store)
+    with pytest.raises(StoreMismatchError, match="delta_indices"):
+        build_store(cache, 0.2, delta_indices=[0])  # the default path holds [-1, 0]
+    assert not build_store(cache, 0.2, delta_indices=[-1, 0]).rebuilt  # up to date: kept
+    with pytest.raises(ValueError, match="not a video key"):
+        build_store(cache, 0.2, cameras=["observation.state"], out=tmp_path / "x")
+    with pytest.raises(KeyError, match="ratio 0.3"):
+        build_store(cache, 0.3, out=tmp_path / "y")
+
+
+def test_damaged_stores_do_not_load(two_cameras, store, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(store.path, copy)
+    array = copy / "cameras" / f"{FRONT}.npy"
+    array.write_bytes(array.read_bytes()[:-100])
+    with pytest.raises(StoreError, match=FRONT):
+        FrameStore.load(copy)
+    (copy / "manifest.json").write_text("{not json")
+    with pytest.raises(StoreError, match="unreadable manifest"):
+        FrameStore.load(copy)
+    with pytest.raises(StoreError, match="not a frame store"):
+        FrameStore.load(tmp_path)
+
+
+KILLED_BUILD = textwrap.dedent(
+    """
+    import sys, time
+    from frameskip import Cache
+    from frameskip import framestore
+
+    original = framestore._Decoder.__call__
+    def slow(self, *args):
+        print("decoding", flush=True)
+        time.sleep(0.5)
+        return original(self, *args)
+    framestore._Decoder.__call__ = slow
+    framestore.build_store(Cache.load(sys.argv[1]), 0.2, out=sys.argv[2], chunk=4)
+    """
+)
+
+
+def test_a_killed_build_leaves_nothing_that_loads(two_cameras, tmp_path):
+    root, cache = two_cameras
+    out = tmp_path / "store"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", KILLED_BUILD, str(cache.path), str(out)],
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    try:
+        for _ in range(3):
+            assert proc.stdout.readline().strip() == "decoding"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=60)
+    leftovers = [p.name for p in tmp_path.iterdir()]
+    assert any(name.startswith(".store.tmp-") for name in leftovers), leftovers
+    with pytest.raises(StoreError, match="not a frame store"):
+        FrameStore.load(out)
+    time.sleep(0.1)
+    report = build_store(cache, 0.2, out=out)
+    assert report.rebuilt and not any(".tmp-" in p.name for p in tmp_path.iterdir())
+
+
+def test_materialize_and_info_commands(two_cameras, store, tmp_path):
+    from click.testing import CliRunner
+
+    from frameskip.cli import main
+
+    root, cache = two_cameras
+    out = tmp_path / "cli_store"
+    args = ["materialize", str(cache.path), "--ratio", "0.2", "--camera", WRIST]
+    run = CliRunner().invoke(main, [*args, "--delta-indices=-1,0", "--out", str(out)])
+    assert run.exit_code == 0, run.output
+    assert "built in" in run.output and "x the videos" in run.output
+    assert json.loads((out / "manifest.json").read_text())["cameras"] == {WRIST: [3, 48, 48]}
+    again = CliRunner().invoke(main, [*args, "--delta-indices=-1,0", "--out", str(out)])
+    assert "up to date" in again.output
+    refused = CliRunner().invoke(main, [*args, "--out", str(out)])
+    assert refused.exit_code != 0 and "delta_indices" in refused.output
+    info = CliRunner().invoke(main, ["info", str(cache.path)])
+    assert info.exit_code == 0, info.output
+    assert stores_of(cache) and f"{cache.path.name}.frames-r0.2: r=0.2" in info.output
