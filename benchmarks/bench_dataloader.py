@@ -24,13 +24,14 @@ processes), and "vs same frames" (r = 0.2 against the remapped sequence, r = 1.0
 the plain one) is the wrapper's own overhead, also given as extra microseconds per item.
 Targets: >= 0.98 of unwrapped with video, >= 0.90 without.
 
-The same comparison runs through a ``torch.utils.data.DataLoader`` (2 persistent workers,
-batch size 16, whole epochs interleaved in a random order per round, ratios the median of
-the per-round paired ratios): a plain loader over the indices, a plain loader over the
-frames the wrapper loads batch by batch, the wrapper fed by ``FrameSkipBatchSampler`` (5
-batches at r = 0.2, then 1 at r = 1.0), and a plain loader whose items merely carry the
-wrapper's 5 metadata keys (no remap): what moving those extra batch tensors from the
-workers costs.
+The same comparison runs through a real ``torch.utils.data.DataLoader`` (2 persistent
+workers, batch size 16, whole epochs interleaved in a random order per round, ratios the
+median of the per-round paired ratios), where the wrapper's batched ``__getitems__`` is
+what the workers call: the wrapper at r = 1.0 against a plain loader over the same
+indices, and the wrapper at r = 0.2 against a plain loader over the frames it loads (the
+remapped indices, batch by batch), both without metadata (the default), and once more at
+r = 0.2 with the one-tensor metadata on. Target: >= 0.98 of the plain loader for both
+datasets, at both ratios.
 
 Finally the cost of ``remap_index`` alone (scalar, and vectorised over 1M indices) and of
 the wrapper's ``__getitem__`` around a base that does nothing, also on in-memory caches of
@@ -62,8 +63,9 @@ SCHEDULE = {"warmup_steps": 0, "pruned_ratio": PRUNED, "pruned_batches": 5, "ful
 TARGETS = {"video+delta": 0.98, "novideo+delta": 0.90}
 SAME, REMAPPED = "unwrapped (same indices)", "unwrapped (remapped indices)"
 WRAPPED, WRAPPED_FULL = f"wrapped r={PRUNED}", "wrapped r=1.0"
-L_SAME, L_LOADED, L_WRAPPED = "unwrapped (same indices)", "unwrapped (loaded frames)", "wrapped"
-L_META = "unwrapped + 5 meta keys"
+L_SAME, L_LOADED = "unwrapped (same indices)", f"unwrapped (frames loaded at r={PRUNED})"
+L_FULL, L_PRUNED, L_META = "wrapped r=1.0", f"wrapped r={PRUNED}", f"wrapped r={PRUNED} + metadata"
+LOADER_TARGET = 0.98
 
 
 def offline_environment(base: Path) -> None:
@@ -114,25 +116,6 @@ class NullBase:
 
     def __getitem__(self, index: int) -> dict:
         return {}
-
-
-class WithMetaKeys:
-    """The base's items plus the wrapper's 5 metadata keys, without any remapping."""
-
-    def __init__(self, base) -> None:
-        self.base = base
-
-    def __len__(self) -> int:
-        return len(self.base)
-
-    def __getitem__(self, index: int) -> dict:
-        from frameskip.training import dataset as fs
-
-        sample = dict(self.base[index])
-        keys = (fs.RATIO_KEY, fs.TIMESTEP_KEY, fs.REMAPPED_TIMESTEP_KEY)
-        sample.update(zip(keys, (1.0, 0, 0)))
-        sample.update({fs.INDEX_KEY: index, fs.REMAPPED_INDEX_KEY: index})
-        return sample
 
 
 # -- timing helpers ---------------------------------------------------------------------------
@@ -286,24 +269,26 @@ def time_loader(name: str, base, ds, args) -> list[dict]:
     """The same through DataLoaders with persistent workers, as table rows."""
     import torch
 
-    from frameskip.training import FrameSkipBatchSampler, RatioSchedule
+    from frameskip.training import FrameSkipDataset
 
-    schedule = RatioSchedule(**SCHEDULE)
     n = loader_epoch(args)
     indices = np.random.default_rng(args.seed + 2).integers(0, len(base), size=n)
-    ratios = schedule.ratio_for_batch(np.arange(n // BATCH))
-    loaded = [
-        ds.remap_index(indices[b * BATCH : (b + 1) * BATCH], float(r)) for b, r in enumerate(ratios)
-    ]
+    batches = [indices[b : b + BATCH].tolist() for b in range(0, n, BATCH)]
+    loaded = [ds.remap_index(np.asarray(b), PRUNED).tolist() for b in batches]
+    with_meta = FrameSkipDataset(base, ds.cache, episodes=ds.layout, verify=False, metadata=True)
     drop_parent_decoders()
     common = {"num_workers": WORKERS, "persistent_workers": True, "prefetch_factor": 4}
     loader = torch.utils.data.DataLoader
-    sampler = FrameSkipBatchSampler(indices.tolist(), BATCH, schedule, dataset=ds)
+
+    def pairs(ratio: float) -> list[list[tuple[int, float]]]:
+        return [[(i, ratio) for i in b] for b in batches]
+
     loaders = {
-        L_SAME: loader(base, batch_size=BATCH, sampler=indices.tolist(), **common),
-        L_LOADED: loader(base, batch_size=BATCH, sampler=np.concatenate(loaded).tolist(), **common),
-        L_WRAPPED: loader(ds, batch_sampler=sampler, **common),
-        L_META: loader(WithMetaKeys(base), batch_size=BATCH, sampler=indices.tolist(), **common),
+        L_SAME: loader(base, batch_sampler=batches, **common),
+        L_FULL: loader(ds, batch_sampler=pairs(1.0), **common),
+        L_LOADED: loader(base, batch_sampler=loaded, **common),
+        L_PRUNED: loader(ds, batch_sampler=pairs(PRUNED), **common),
+        L_META: loader(with_meta, batch_sampler=pairs(PRUNED), **common),
     }
     for ld in loaders.values():  # start the workers, warm them up
         loader_items_per_second(ld)
@@ -312,19 +297,22 @@ def time_loader(name: str, base, ds, args) -> list[dict]:
         iterator = getattr(ld, "_iterator", None)
         if iterator is not None:
             iterator._shutdown_workers()
-    ref, same, wr, meta = res[L_SAME], res[L_LOADED], res[L_WRAPPED], res[L_META]
+    ref, full, same = res[L_SAME], res[L_FULL], res[L_LOADED]
     return [
         row(name, f"loader {L_SAME}", ref, 1.0),
+        row(name, f"loader {L_FULL}", full, paired_ratio(full, ref), extra=extra_us(full, ref)),
         row(name, f"loader {L_LOADED}", same, paired_ratio(same, ref)),
-        row(
-            name,
-            f"loader {L_WRAPPED} 5x{PRUNED}:1x1.0",
-            wr,
-            paired_ratio(wr, ref),
-            own=paired_ratio(wr, same),
-            extra=extra_us(wr, same),
+        *(
+            row(
+                name,
+                f"loader {path}",
+                res[path],
+                paired_ratio(res[path], ref),
+                own=paired_ratio(res[path], same),
+                extra=extra_us(res[path], same),
+            )
+            for path in (L_PRUNED, L_META)
         ),
-        row(name, f"loader {L_META}", meta, paired_ratio(meta, ref), extra=extra_us(meta, ref)),
     ]
 
 
@@ -397,17 +385,25 @@ def print_table(groups: Sequence[list[dict]]) -> None:
 
 
 def verdicts(groups: Sequence[list[dict]]) -> list[str]:
-    """The wrapper's ratios at r = 0.2 (or under the schedule) against each target."""
+    """The wrapper's ratios (direct at r = 0.2; loader at 1.0 and 0.2) against the targets."""
     lines = []
     for rows in groups:
-        r = next(r for r in rows if r["path"] == WRAPPED or r["path"].startswith("loader wr"))
-        target = TARGETS[r["dataset"]]
-        met = "met" if min(r["ratio"], r["own"]) >= target else "MISSED"
-        where = "loader" if r["path"].startswith("loader") else "direct"
-        lines.append(
-            f"target {r['dataset']:<14} {where:<7} >= {target:.2f}: {met:<6} "
-            f"({r['ratio']:.3f}x vs unwrapped, {r['own']:.3f}x vs same frames)"
-        )
+        for r in rows:
+            if r["path"] == WRAPPED:
+                target, value, where = TARGETS[r["dataset"]], min(r["ratio"], r["own"]), "direct"
+                text = f"{r['ratio']:.3f}x vs unwrapped, {r['own']:.3f}x vs same frames"
+            elif r["path"] == f"loader {L_FULL}":
+                target, value, where = LOADER_TARGET, r["ratio"], "loader r=1.0"
+                text = f"{r['ratio']:.3f}x vs unwrapped, same frames"
+            elif r["path"] == f"loader {L_PRUNED}":
+                target, value, where = LOADER_TARGET, r["own"], f"loader r={PRUNED}"
+                text = f"{r['own']:.3f}x vs unwrapped on the same frames"
+            else:
+                continue
+            met = "met" if value >= target else "MISSED"
+            lines.append(
+                f"target {r['dataset']:<14} {where:<13} >= {target:.2f}: {met:<6} ({text})"
+            )
     return lines
 
 
@@ -447,8 +443,7 @@ def main() -> None:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         from frameskip import Cache
-        from frameskip.testing import make_lerobot_demo_dataset, write_lerobot_v30_dataset
-        from frameskip.testing import make_set
+        from frameskip.testing import make_lerobot_demo_dataset, make_set, write_lerobot_v30_dataset
         from frameskip.training import FrameSkipDataset
 
         datasets.disable_progress_bars()

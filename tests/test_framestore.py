@@ -286,3 +286,49 @@ def test_materialize_and_info_commands(two_cameras, store, tmp_path):
     info = CliRunner().invoke(main, ["info", str(cache.path)])
     assert info.exit_code == 0, info.output
     assert stores_of(cache) and f"{cache.path.name}.frames-r0.2: r=0.2" in info.output
+
+
+RANK_BUILD = textwrap.dedent(
+    """
+    import os, sys
+    from frameskip import Cache
+    from frameskip.framestore import build_store
+
+    report = build_store(Cache.load(sys.argv[1]), 0.2, delta_indices=[-1, 0], out=sys.argv[2])
+    print("rank", os.environ["RANK"], report.rebuilt, report.frames, flush=True)
+    """
+)
+
+
+def test_torchrun_build_shards_decoding_and_equals_one_process(two_cameras, store, tmp_path):
+    import socket
+
+    root, cache = two_cameras
+    script = tmp_path / "build.py"
+    script.write_text(RANK_BUILD)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "sharded"
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc-per-node=2",
+        f"--master-port={port}",
+        str(script),
+        str(cache.path),
+        str(out),
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert run.returncode == 0, run.stderr[-3000:]
+    n = store.positions.size
+    assert f"rank 0 True {n}" in run.stdout and f"rank 1 True {n}" in run.stdout
+    sharded = FrameStore.load(out)
+    assert sharded.manifest["ranks"] == 2
+    assert np.array_equal(sharded.positions, store.positions)
+    for key in (FRONT, WRIST):
+        assert np.array_equal(sharded.camera(key), store.camera(key)), key
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert again.returncode == 0 and f"rank 1 False {n}" in again.stdout  # kept, on every rank

@@ -402,28 +402,66 @@ def build_store(
         "fingerprint": fingerprint(dataset, cache, ratio, cameras, size),
     }
     start = time.perf_counter()
+    with _world() as (rank, world_size):
+        if rank == 0:
+            built = _build_rank0(
+                cache, dataset, out, settings, cameras, size, force, chunk, progress, world_size
+            )
+        else:
+            action, payload = _share(None, world_size)
+            if action == "refuse":
+                raise StoreMismatchError(payload)
+            built = action == "build"
+            if built:
+                tmp = Path(payload[0])
+                plan = _plan(cache, dataset, ratio, offsets)
+                decode = _Decoder(dataset)
+                try:
+                    error = _decode_share(
+                        tmp, cameras, plan, decode, size, chunk, progress, rank, world_size
+                    )
+                finally:
+                    decode.close()
+                _agree(error, world_size)
+                _share(None, world_size, barrier=True)  # rank 0 has renamed the store
+        seconds = time.perf_counter() - start if built else 0.0
+        return BuildReport.of(FrameStore.load(out), seconds, built)
+
+
+def _build_rank0(
+    cache, dataset, out, settings, cameras, size, force, chunk, progress, world_size
+) -> bool:
+    """Rank 0 (or the only process): decide, allocate, decode its share, write the index and
+    manifest, rename. Every other rank hears the decision first. Returns whether it built."""
     with locked(out):
         remove_temporaries(out)
-        if out.exists():
-            problems = _existing_problems(out, settings, cameras)
-            if not problems and not force:
-                return BuildReport.of(FrameStore.load(out), 0.0, False)
-            if problems and not force:
-                raise StoreMismatchError(
-                    f"{out} holds another store ({'; '.join(problems)}); pass force=True "
-                    "(`--force`) to replace it"
-                )
-        plan = _plan(cache, dataset, ratio, offsets)
-        n = int(plan["positions"].size)
+        problems = _existing_problems(out, settings, cameras) if out.exists() else None
+        if problems is not None and not force:
+            if not problems:
+                _share(("keep", None), world_size)
+                return False
+            message = (
+                f"{out} holds another store ({'; '.join(problems)}); pass force=True "
+                "(`--force`) to replace it"
+            )
+            _share(("refuse", message), world_size)
+            raise StoreMismatchError(message)
         with atomic_directory(out, replace=True) as tmp:
-            (tmp / "cameras").mkdir()
             decode = _Decoder(dataset)
-            shapes = {}
             try:
-                for key in cameras:
-                    shapes[key] = _write_camera(tmp, key, plan, decode, size, chunk, progress)
+                try:
+                    plan = _plan(cache, dataset, settings["ratio"], settings["delta_indices"])
+                    shapes = _allocate(tmp, cameras, plan, decode, size)
+                except BaseException as err:
+                    _share(("refuse", f"rank 0 could not start the build: {err}"), world_size)
+                    raise
+                _share(("build", (str(tmp), shapes)), world_size)
+                error = _decode_share(
+                    tmp, cameras, plan, decode, size, chunk, progress, 0, world_size
+                )
             finally:
                 decode.close()
+            _agree(error, world_size)
             for name in ("episodes", "global_from", "positions", "timestamps"):
                 save_npy(tmp / f"{name}.npy", plan[name])
             manifest = {
@@ -432,14 +470,16 @@ def build_store(
                 "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 "cache": str(cache.path),
                 "dataset_root": str(dataset.root),
-                "frames": n,
+                "frames": int(plan["positions"].size),
                 "total_frames": int(cache.num_frames),
                 "cameras": shapes,
                 "size": size,
+                "ranks": world_size,
                 **settings,
             }
             write_json_atomic(tmp / "manifest.json", manifest)  # last: it marks a whole store
-    return BuildReport.of(FrameStore.load(out), time.perf_counter() - start, True)
+    _share(None, world_size, barrier=True)
+    return True
 
 
 def _existing_problems(out: Path, settings: dict, cameras: Sequence[str]) -> list[str]:
@@ -498,43 +538,123 @@ def _plan(cache, dataset, ratio: float, offsets: Sequence[int]) -> dict[str, np.
     }
 
 
-def _write_camera(tmp: Path, key: str, plan: dict, decode, size, chunk: int, progress) -> list[int]:
-    """Decode one camera's frames into ``cameras/<key>.npy``; returns (C, H, W)."""
+def _allocate(tmp: Path, cameras, plan: dict, decode, size) -> dict[str, list[int]]:
+    """Create every camera's (N, C, H, W) uint8 file (shape from its first frame)."""
     from numpy.lib.format import open_memmap
 
+    (tmp / "cameras").mkdir()
     n = int(plan["positions"].size)
-    target = None
-    slot = 0
+    episode = plan["per_episode"][0][0]
+    shapes = {}
+    for key in cameras:
+        first = decode(episode, key, plan["timestamps"][:1].tolist())
+        if size is not None:
+            first = resize(first, int(size))
+        shapes[key] = list(first.shape[1:])
+        target = open_memmap(
+            _camera_file(tmp, key), mode="w+", dtype=np.uint8, shape=(n, *shapes[key])
+        )
+        del target
+    return shapes
+
+
+def _camera_file(root: Path, key: str) -> Path:
+    return root / "cameras" / f"{key}.npy"
+
+
+def _decode_share(tmp, cameras, plan, decode, size, chunk, progress, rank, world_size):
+    """Decode this rank's share of the episodes (contiguous, balanced by stored frames) into
+    the cameras' files; every rank writes its own slots of the same files. Alone it raises;
+    in a group it returns the error (or None) for :func:`_agree`."""
+    try:
+        _decode_episodes(tmp, cameras, plan, decode, size, chunk, progress, rank, world_size)
+    except Exception as err:  # noqa: BLE001 - reported to every rank by _agree
+        if world_size <= 1:
+            raise
+        return f"{type(err).__name__}: {err}"
+    return None
+
+
+def _decode_episodes(tmp, cameras, plan, decode, size, chunk, progress, rank, world_size) -> None:
     episodes = plan["per_episode"]
-    for done, (episode, _row, frames) in enumerate(episodes, start=1):
-        stamps = plan["timestamps"][slot : slot + frames.size].tolist()
-        for lo in range(0, frames.size, chunk):
-            block = decode(episode, key, stamps[lo : lo + chunk])
-            if size is not None:
-                block = resize(block, int(size))
-            block = block.numpy()
-            if target is None:
-                target = open_memmap(
-                    tmp / "cameras" / f"{key}.npy",
-                    mode="w+",
-                    dtype=np.uint8,
-                    shape=(n, *block.shape[1:]),
-                )
-            if block.shape[1:] != target.shape[1:]:
-                raise StoreError(
-                    f"episode {episode}, camera {key!r}: frames of {list(block.shape[1:])}, "
-                    f"earlier ones {list(target.shape[1:])} (one store holds one frame size)"
-                )
-            target[slot + lo : slot + lo + block.shape[0]] = block
-        slot += frames.size
-        if progress is not None:
-            progress(done, len(episodes))
-    target.flush()
-    shape = list(target.shape[1:])
-    del target
-    with open(tmp / "cameras" / f"{key}.npy", "rb+") as fh:
-        os.fsync(fh.fileno())
-    return shape
+    counts = np.array([frames.size for _, _, frames in episodes], dtype=np.int64)
+    first_slot = np.concatenate([[0], np.cumsum(counts)])
+    bounds = np.searchsorted(first_slot, np.linspace(0, first_slot[-1], world_size + 1))
+    lo, hi = int(bounds[rank]), int(bounds[rank + 1]) if rank + 1 < world_size else len(episodes)
+    for key in cameras:
+        target = np.load(_camera_file(tmp, key), mmap_mode="r+")
+        for done, e in enumerate(range(lo, hi), start=1):
+            episode, _row, frames = episodes[e]
+            slot = int(first_slot[e])
+            stamps = plan["timestamps"][slot : slot + frames.size].tolist()
+            for start in range(0, frames.size, chunk):
+                block = decode(episode, key, stamps[start : start + chunk])
+                if size is not None:
+                    block = resize(block, int(size))
+                block = block.numpy()
+                if block.shape[1:] != target.shape[1:]:
+                    raise StoreError(
+                        f"episode {episode}, camera {key!r}: frames of {list(block.shape[1:])}, "
+                        f"others {list(target.shape[1:])} (one store holds one frame size)"
+                    )
+                target[slot + start : slot + start + block.shape[0]] = block
+            if progress is not None:
+                progress(done, hi - lo)
+        target.flush()
+        del target
+        with open(_camera_file(tmp, key), "rb+") as fh:
+            os.fsync(fh.fileno())
+
+
+@contextlib.contextmanager
+def _world() -> Iterator[tuple[int, int]]:
+    """(rank, world size): a torch.distributed group if one is running or torchrun's
+    environment asks for one (gloo; created and destroyed here), else (0, 1)."""
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
+        import sys
+
+        dist = sys.modules.get("torch.distributed")
+        if dist is None or not dist.is_available() or not dist.is_initialized():
+            yield 0, 1
+            return
+    import torch.distributed as dist
+
+    created = not dist.is_initialized()
+    if created:
+        dist.init_process_group("gloo")
+    try:
+        yield dist.get_rank(), dist.get_world_size()
+    finally:
+        if created:
+            dist.destroy_process_group()
+
+
+def _agree(error: str | None, world_size: int) -> None:
+    """Raise on every rank if any rank's share failed (a collective)."""
+    if world_size <= 1:
+        return
+    import torch.distributed as dist
+
+    errors: list = [None] * world_size
+    dist.all_gather_object(errors, error)
+    failed = [f"rank {r}: {e}" for r, e in enumerate(errors) if e is not None]
+    if failed:
+        raise StoreError("the distributed store build failed: " + "; ".join(failed))
+
+
+def _share(value, world_size: int, *, barrier: bool = False):
+    """Rank 0's ``value`` on every rank (a collective); with ``barrier`` also wait until
+    every rank got here. A no-op for one process."""
+    if world_size <= 1:
+        return value
+    import torch.distributed as dist
+
+    if barrier:
+        dist.barrier()
+        return None
+    box = [value]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
 
 
 # -- serving ---------------------------------------------------------------------------------------
