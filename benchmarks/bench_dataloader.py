@@ -337,6 +337,14 @@ def wrapper_costs(ds, args) -> dict[str, float]:
     null = FrameSkipDataset(NullBase(len(ds)), ds.cache, episodes=ds.layout)
     out["getitem"] = median_block_us(lambda i: null[(i, PRUNED)], scalar)
     out["getitem_full"] = median_block_us(lambda i: null[(i, 1.0)], scalar)
+    for key, ratio in (("getitems", PRUNED), ("getitems_full", 1.0)):
+        batches = [[(int(i), ratio) for i in scalar[b : b + BATCH]] for b in range(0, 4000, BATCH)]
+        out[key] = (
+            median_block_us(
+                lambda b, bs=batches: null.__getitems__(bs[b]), np.arange(len(batches)), 25
+            )
+            / BATCH
+        )
     out["frames"] = len(ds)
     out["retained"] = retained_count(ds)
     return out
@@ -412,8 +420,8 @@ def main() -> None:
     parser.add_argument("--items", type=int, default=2000, help="indices per direct pass")
     parser.add_argument("--repeats", type=int, default=5, help="interleaved direct repeats")
     parser.add_argument("--block", type=int, default=100, help="indices per interleaved block")
-    parser.add_argument("--loader-items", type=int, default=960, help="indices per epoch")
-    parser.add_argument("--loader-repeats", type=int, default=7, help="interleaved epochs")
+    parser.add_argument("--loader-items", type=int, default=480, help="indices per epoch")
+    parser.add_argument("--loader-repeats", type=int, default=21, help="interleaved epochs")
     parser.add_argument(
         "--video-loader",
         action=argparse.BooleanOptionalAction,
@@ -504,12 +512,13 @@ def main() -> None:
     print_table(direct + loaders)
     base_us = 1e6 / statistics.median(direct[-1][0]["rates"])
     print(
-        "wrapper cost, hot loop (median of blocks of 100 back-to-back calls; vectorised: "
+        "wrapper cost per item, hot loop (median of blocks of 100 back-to-back calls; batched: "
+        f"__getitems__ of {BATCH}; vectorised: "
         f"{args.remap_vector:,} indices); % of one unwrapped novideo item ({base_us:.0f} us)"
     )
     print(
         f"{'frames':>10}{'retained':>10}{'remap r=0.2':>13}{'r=1.0':>9}{'vectorised':>13}"
-        f"{'getitem r=0.2':>15}{'':>8}{'r=1.0':>9}"
+        f"{'getitem r=0.2':>15}{'':>8}{'r=1.0':>9}{'batched r=0.2':>15}{'r=1.0':>9}"
     )
     for _, c in sorted(costs.items()):
         g, g_full = c["getitem"], c["getitem_full"]
@@ -517,6 +526,7 @@ def main() -> None:
             f"{c['frames']:>10,}{c['retained']:>10,}"
             f"{c['scalar']:>10.1f} us{c['scalar_full']:>6.1f} us"
             f"{c['vector_ns']:>7.0f} ns/idx{g:>12.1f} us{g / base_us:>7.1%} {g_full:>6.1f} us"
+            f"{c['getitems']:>12.1f} us{c['getitems_full']:>6.1f} us"
         )
     print()
     for line in verdicts(direct + loaders):

@@ -23,6 +23,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
 from frameskip import Cache  # noqa: E402
 from frameskip.framestore import (  # noqa: E402
     FrameStore,
+    LeRobotRows,
     StoreError,
     StoreMismatchError,
     build_store,
@@ -116,8 +117,14 @@ def test_pruned_items_come_from_the_store_equal_to_the_base(two_cameras, store, 
     indices = list(range(0, len(base), 3))
     pruned = ds.__getitems__([(i, 0.2) for i in indices])
     assert decoder.calls == 0  # every image of the pruned batch came from the store
+    assert isinstance(ds.store._rows, LeRobotRows)  # and the rest from numpy columns
     for i, item in zip(indices, pruned):
         assert_same_item(item, base[ds.remap_index(i, 0.2)])
+    # An episode subset (positions differ from global indices), through the same path.
+    sub = open_base(root, delta_timestamps=DELTA, episodes=[1, 3])
+    ds_sub = FrameSkipDataset(sub, cache, frames=store)
+    for i in range(0, len(sub), 5):
+        assert_same_item(ds_sub[(i, 0.2)], sub[ds_sub.remap_index(i, 0.2)])
     decoder.calls = 0
     full = ds.__getitems__([(i, 1.0) for i in indices[:5]])
     assert decoder.calls == 2 * 5  # full-frame batches decode as before (2 cameras)

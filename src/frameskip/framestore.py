@@ -671,7 +671,7 @@ class StoreServer:
     resized the same way, so all batches have one image size.
     """
 
-    def __init__(self, frames, base, cache, layout=None) -> None:
+    def __init__(self, frames, base, cache, *, fast: bool = True) -> None:
         self.store = frames if isinstance(frames, FrameStore) else FrameStore.load(frames)
         reader = _reader_of(base)
         self.base = base
@@ -688,7 +688,21 @@ class StoreServer:
             )
         self.return_uint8 = bool(getattr(reader, "_return_uint8", False))
         self.depth = set(getattr(base.meta, "depth_keys", []) or [])
+        self.fast = fast
         self._decode = None
+        self._rows: LeRobotRows | None = None
+
+    def items(self, positions: Sequence[int]) -> list:
+        """The base's items at ``positions``, their images from the store where it holds
+        them: through :class:`LeRobotRows` when the dataset's columns allow it (and
+        ``fast``), else through LeRobot's own ``__getitem__``."""
+        if self.fast and self._rows is None:
+            self._rows = LeRobotRows.of(self.base)
+        rows = self._rows or None
+        if rows:
+            return [rows.item(int(p), self._query_videos) for p in positions]
+        with self.serving():
+            return [self.base[int(p)] for p in positions]
 
     @property
     def resizes(self) -> bool:
@@ -733,7 +747,128 @@ class StoreServer:
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         state["_decode"] = None
+        state["_rows"] = None  # rebuilt in each worker from the memory-mapped Arrow table
         return state
+
+
+class LeRobotRows:
+    """LeRobot 0.6's ``DatasetReader.get_item`` over numpy copies of the numeric columns.
+
+    The same item, key for key and tensor for tensor (the tests hold it to the real
+    ``LeRobotDataset``), without the per-access cost of the Hugging Face ``datasets``
+    formatting (features copies, per-row Python conversion), which dominates an item
+    once its frames come from the store. Columns convert as LeRobot's
+    ``hf_transform_to_torch`` does through ``torch.tensor``: floats to float32, integers
+    to int64, booleans to bool. Video queries go to the given callable (the store, then
+    LeRobot's decoding). :meth:`of` returns False for datasets it does not cover (image
+    or language columns, depth cameras, non-numeric columns): those use LeRobot's own
+    ``__getitem__``.
+    """
+
+    def __init__(self, reader, columns: dict[str, np.ndarray], row_of: np.ndarray) -> None:
+        meta = reader._meta  # noqa: SLF001 - LeRobot's reader keeps it private
+        self.reader = reader
+        self.columns = columns
+        self.row_of = row_of
+        self.video_keys = list(meta.video_keys)
+        self.camera_keys = [k for k in meta.camera_keys if k not in set(meta.depth_keys)]
+        self.delta = reader.delta_indices
+        episodes = meta.episodes
+        self.bounds = {
+            int(e): (int(a), int(b))
+            for e, a, b in zip(
+                episodes["episode_index"],
+                episodes["dataset_from_index"],
+                episodes["dataset_to_index"],
+            )
+        }
+        self.tasks = list(meta.tasks.index)
+
+    @classmethod
+    def of(cls, base) -> LeRobotRows | bool:
+        import pyarrow as pa
+
+        reader = _reader_of(base)
+        meta = reader._meta  # noqa: SLF001
+        if meta.depth_keys or meta.image_keys or not hasattr(reader, "delta_indices"):
+            return False
+        table = base.hf_dataset.data
+        columns = {}
+        for name in table.column_names:
+            column = pa.concat_arrays(table.column(name).chunks) if table.num_rows else None
+            array = _numeric(column)
+            if array is None:
+                return False
+            columns[name] = array
+        index = columns["index"]
+        row_of = np.full(int(index.max()) + 1, -1, dtype=np.int64)
+        row_of[index] = np.arange(index.size)
+        return cls(reader, columns, row_of)
+
+    def item(self, position: int, query_videos) -> dict:
+        import torch
+
+        columns = self.columns
+        item = {
+            name: torch.from_numpy(np.array(array[position])) for name, array in columns.items()
+        }
+        ep_idx = int(columns["episode_index"][position])
+        abs_idx = int(columns["index"][position])
+        query = None
+        if self.delta is not None:
+            start, end = self.bounds[ep_idx]
+            query, padding = {}, {}
+            for key, offsets in self.delta.items():
+                wanted = [abs_idx + d for d in offsets]
+                query[key] = [max(start, min(end - 1, w)) for w in wanted]
+                padding[f"{key}_is_pad"] = torch.BoolTensor([w < start or w >= end for w in wanted])
+            item = {**item, **padding}
+            for key, indices in query.items():
+                if key in self.video_keys or key not in columns:
+                    continue
+                item[key] = torch.from_numpy(columns[key][self.row_of[indices]])
+        if self.video_keys:
+            stamps = {}
+            for key in self.video_keys:
+                if query is not None and key in query:
+                    rows = self.row_of[query[key]]
+                    stamps[key] = [float(x) for x in columns["timestamp"][rows]]
+                else:
+                    stamps[key] = [float(columns["timestamp"][position])]
+            item = {**query_videos(stamps, ep_idx), **item}
+        transforms = self.reader._image_transforms  # noqa: SLF001
+        if transforms is not None:
+            for key in self.camera_keys:
+                item[key] = transforms(item[key])
+        item["task"] = self.tasks[int(item["task_index"])]
+        return item
+
+
+def _numeric(column) -> np.ndarray | None:
+    """A pyarrow column as numpy in the dtype ``torch.tensor`` gives its Python values
+    (float32, int64, bool), rows first; None for any other column type."""
+    import pyarrow as pa
+
+    if column is None:
+        return None
+    shape = []
+    while pa.types.is_fixed_size_list(column.type):
+        shape.append(column.type.list_size)
+        column = column.flatten()
+    kind = column.type
+    if column.null_count:
+        return None
+    if pa.types.is_floating(kind):
+        dtype = np.float32
+    elif pa.types.is_integer(kind):
+        dtype = np.int64
+    elif pa.types.is_boolean(kind):
+        dtype = np.bool_
+    else:
+        return None
+    values = column.to_numpy(zero_copy_only=False).astype(dtype, copy=False)
+    rows = len(values) // int(np.prod(shape)) if shape else len(values)
+    return values.reshape(rows, *shape)
 
 
 def _reader_of(base):

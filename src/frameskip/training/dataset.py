@@ -190,7 +190,7 @@ class FrameSkipDataset(torch.utils.data.Dataset):
         if frames is not None:
             from frameskip.framestore import StoreServer
 
-            self.store = StoreServer(frames, base, self.cache, self.layout)
+            self.store = StoreServer(frames, base, self.cache)
 
     # -- validation ---------------------------------------------------------------------------
     def _match_cache(self, verify: bool) -> np.ndarray:
@@ -391,8 +391,7 @@ class FrameSkipDataset(torch.utils.data.Dataset):
     def _load(self, positions: list[int], ratio: float) -> list:
         """The base's items at ``positions``; a pruned batch's images from the store."""
         if self.store is not None and (ratio != 1.0 or self.store.resizes):
-            with self.store.serving():
-                return self._fetch(positions)
+            return self.store.items(positions)
         return self._fetch(positions)
 
     def _fetch(self, positions: list[int]) -> list:
