@@ -14,6 +14,7 @@ _EXPORTS = {
     "FrameSkipConcatDataset": "frameskip.training.dataset",
     "FrameSkipDataset": "frameskip.training.dataset",
     "layout_of": "frameskip.training.dataset",
+    "unpack_metadata": "frameskip.training.dataset",
     "ElementSampler": "frameskip.training.sampler",
     "FrameSkipBatchSampler": "frameskip.training.sampler",
     "RatioSchedule": "frameskip.training.schedule",
