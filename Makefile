@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 EXTRAS := data,lerobot,vac,report,bench,dev
 STAMP := $(VENV)/.installed-$(EXTRAS)
 
-.PHONY: setup system-deps demo test lint format bench clean
+.PHONY: setup system-deps demo test test-fast lint format bench clean
 
 $(STAMP): pyproject.toml
 	@test -n "$(PYTHON)" || { echo "error: Python 3.12 not found (set PYTHON=/path/to/python3.12)"; exit 1; }
@@ -39,6 +39,9 @@ lint: setup
 
 test: lint  ## lint, then the whole test suite
 	$(BIN)/pytest -q
+
+test-fast: setup  ## the fast core only (no slow or integration tests), in seconds
+	$(BIN)/pytest -q -m "not slow and not integration"
 
 format: setup
 	$(BIN)/ruff format .

@@ -10,6 +10,56 @@ import pytest
 N_EPISODES = 8
 SEED = 0
 
+# Tests using these fixtures run real external components (``pytest.mark.integration``).
+INTEGRATION_FIXTURES = {
+    "lerobot_v30_real",  # a LeRobot dataset with AV1 video made by the real lerobot package
+    "tiny_dinov2",  # a transformers DINOv2 model
+    "still_arm_moving_scene",  # a LeRobot dataset with video
+    "chromium",  # a headless browser
+}
+# Folders and modules whose tests all do (MuJoCo, torch.distributed, training subprocesses,
+# real video decoding and the torch training integration).
+INTEGRATION_PATHS = (
+    "tests/bench/",
+    "tests/training/",
+    "tests/visual/",
+    "tests/test_distributed.py",
+    "tests/test_examples.py",
+    "tests/test_main.py",
+)
+
+
+def _deselects_integration(config) -> bool:
+    """Whether ``-m`` leaves out tests marked only ``integration``."""
+    expr = config.getoption("markexpr")
+    if not expr:
+        return False
+    try:
+        from _pytest.mark.expression import Expression
+    except ImportError:  # a pytest without it: collect everything, deselect afterwards
+        return False
+    return not Expression.compile(expr).evaluate(lambda name, **kw: name == "integration")
+
+
+def pytest_ignore_collect(collection_path, config):
+    """With integration tests deselected, their folders are not even imported (they import
+    torch, MuJoCo or lerobot at module level), so the fast core starts in seconds."""
+    if _deselects_integration(config):
+        where = Path(collection_path).resolve().relative_to(Path(config.rootpath)).as_posix()
+        if any((where + "/").startswith(p) or where == p for p in INTEGRATION_PATHS):
+            return True
+    return None
+
+
+def pytest_collection_modifyitems(config, items):
+    root = Path(config.rootpath)
+    for item in items:
+        where = Path(item.path).relative_to(root).as_posix()
+        params = getattr(getattr(item, "callspec", None), "params", {})
+        named = set(item.fixturenames) | {v for v in params.values() if isinstance(v, str)}
+        if INTEGRATION_FIXTURES & named or where.startswith(INTEGRATION_PATHS):
+            item.add_marker(pytest.mark.integration)
+
 
 @pytest.fixture(scope="session", autouse=True)
 def hf_offline(tmp_path_factory):

@@ -105,6 +105,8 @@ def test_score_bad_dataset(tmp_path):
     assert result.exit_code == 1 and "expected one of" in result.output
 
 
+@pytest.mark.integration
+@pytest.mark.slow
 def test_demo_records_metaworld_scores_and_reports(tmp_path, hf_offline):
     pytest.importorskip("metaworld")
     out = tmp_path / "demo"

@@ -136,6 +136,7 @@ def trajectories(draw):
     return actions
 
 
+@pytest.mark.slow
 @settings(max_examples=200, deadline=None)
 @given(
     actions=trajectories(),
@@ -166,6 +167,7 @@ def test_pruning_invariants(actions, ratio, k_min, preset):
     assert np.array_equal(kept, again)
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None)
 @given(
     actions=trajectories(),
@@ -185,6 +187,7 @@ def test_gap_filling_invariants(actions, ratio, max_gap, preset):
     assert filled[0] == plain[0] and filled[-1] == plain[-1]
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(
     lengths=st.lists(st.integers(1, 60), min_size=1, max_size=12),

@@ -109,6 +109,8 @@ def check_lerobot_train_line(line: str) -> None:
 
 
 def _xfail_known(line: str):
+    if line.startswith("frameskip-lerobot-train"):  # imports torch and lerobot
+        return pytest.param(line, marks=pytest.mark.integration)
     # The demo command's options are being reshaped together with its usage line.
     if line.startswith("frameskip demo [--root"):
         return pytest.param(

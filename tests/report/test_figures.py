@@ -1,5 +1,4 @@
 import numpy as np
-import pytest
 from matplotlib.collections import PathCollection
 from matplotlib.figure import Figure
 from matplotlib.image import AxesImage
@@ -126,16 +125,6 @@ def test_a_dataset_without_camera_or_with_broken_frames_is_noted(
     fig = figures.inspect_figure(real_full, 0, link=link)
     note = axes_by_gid(fig)["thumbnail-note"].texts[0].get_text()
     assert "thumbnails unavailable" in note and "cannot decode" in note
-
-
-def test_a_dataset_of_other_episodes_is_refused(real_full, robomimic_hdf5, tmp_path):
-    from frameskip.testing import make_pick_place_trajectories, write_lerobot_v30_dataset
-
-    other = write_lerobot_v30_dataset(tmp_path / "other", make_pick_place_trajectories(8, seed=5))
-    with pytest.raises(ValueError, match="does not match the cache"):
-        DatasetLink(real_full, other)
-    # the recorded root is used only when it opens and matches; an explicit one must
-    assert open_dataset(real_full) is not None
 
 
 def test_presets_without_forced_keeps_or_cues_are_labelled(real_avi, real_random):

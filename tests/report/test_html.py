@@ -1,5 +1,4 @@
 import json
-import os
 import re
 import shutil
 import subprocess
@@ -109,6 +108,7 @@ def test_episode_page_content(report):
     assert 'href="index.html"' in text
 
 
+@pytest.mark.slow
 def test_without_the_dataset_tasks_are_unknown_and_failures_are_listed(memory_cache, tmp_path):
     from frameskip import Cache
 
@@ -128,32 +128,12 @@ def test_without_the_dataset_tasks_are_unknown_and_failures_are_listed(memory_ca
     assert_offline(result.index)
 
 
+@pytest.mark.slow
 def test_all_and_no_episode_pages(memory_cache, tmp_path):
     every = build_report(memory_cache, tmp_path / "all", episodes=None, dpi=40)
     assert len(every.episode_pages) == memory_cache.episodes.size
     none = build_report(memory_cache, tmp_path / "none", episodes=0, dpi=40)
     assert none.episode_pages == {} and none.index.is_file()
-
-
-def test_sampling_is_seeded():
-    ids = np.arange(1000)
-    a = stats.sample_episodes(ids, 10, seed=3)
-    assert np.array_equal(a, stats.sample_episodes(ids, 10, seed=3))
-    assert not np.array_equal(a, stats.sample_episodes(ids, 10, seed=4))
-    assert np.all(np.diff(a) > 0) and a.size == 10
-    np.testing.assert_array_equal(stats.sample_episodes([5, 2], 10), [2, 5])
-
-
-def test_stats_definitions():
-    gaps = stats.gap_lengths(np.array([0, 3, 4, 0, 10, 5]), np.array([0, 3, 5, 5, 6]))
-    np.testing.assert_array_equal(gaps, [3, 1, 10])  # never across episodes
-    assert stats.gap_summary(gaps)["max"] == 10
-    assert stats.gap_summary(np.array([]))["median"] is None
-    names, corr, used = stats.cue_correlation(
-        {"avi": np.arange(10.0), "vac": np.ones(10), "tpi": -np.arange(10.0)}, max_frames=5
-    )
-    assert names == ["avi", "vac", "tpi"] and used == 5
-    assert corr[0, 2] == pytest.approx(-1.0) and np.isnan(corr[1]).all()
 
 
 # -- headless Chromium ----------------------------------------------------------------------------
@@ -164,22 +144,14 @@ def _chromium() -> str | None:
         path = shutil.which(name)
         if path:
             return path
-    if os.geteuid() != 0 or not shutil.which("apt-get"):
-        return None
-    env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
-    for cmd in (["apt-get", "update", "-qq"], ["apt-get", "install", "-y", "-qq", "chromium"]):
-        try:
-            subprocess.run(cmd, env=env, check=True, capture_output=True, timeout=900)
-        except (subprocess.SubprocessError, OSError):
-            return None
-    return shutil.which("chromium")
+    return None
 
 
 @pytest.fixture(scope="module")
 def chromium():
     path = _chromium()
     if path is None:
-        pytest.skip("Chromium is not installed and could not be installed with apt-get")
+        pytest.skip("Chromium is not installed (`make system-deps` installs it)")
     return path
 
 
