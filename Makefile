@@ -36,6 +36,7 @@ demo: setup  ## the main job on a small default input
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 
 test: lint  ## lint, then the whole test suite
 	$(BIN)/pytest -q

@@ -212,6 +212,8 @@ def propose_from_gripper(
     for episode, actions in actions_per_episode:
         actions = check_actions(actions, where=f"episode {episode}")
         dims = check_gripper_dims(list(gripper_dims), actions.shape[1])
+        if dims is None:
+            raise ValueError("proposing stages needs at least one gripper dimension")
         seg = Segments.from_lengths([actions.shape[0]], [episode])
         moving = gripper_transitions(actions, seg, dims, tol)
         frames = np.flatnonzero(moving)

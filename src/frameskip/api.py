@@ -191,6 +191,7 @@ def score_and_prune_batch(
             parts = list(pool.map(lambda b: run(*b), bounds))
     if len(parts) == 1:
         scores, views = parts[0]
+        assert scores is not None  # one chunk returns its scores
         return BatchResult(scores=scores, views=views)
     scores = FrameScores(segments=segments, **out)
     return BatchResult(scores=scores, views=_concat_views([v for _, v in parts], segments, ratios))

@@ -109,7 +109,8 @@ def select_views(
 ) -> dict[float, RetainedView]:
     """Retained views for several ratios from one ranking. ``forced`` None means no forced set."""
     ratios = check_ratios(ratios)
-    rank = n_forced = None
+    rank = np.zeros(segments.n_frames, dtype=np.int64)
+    n_forced: np.ndarray | int = 0
     if any(r < 1.0 for r in ratios):
         key = ranking_key if forced is None else np.where(forced, np.inf, ranking_key)
         rank = segments.rank_within(key)

@@ -32,12 +32,15 @@ class Segments:
 
     @classmethod
     def from_lengths(
-        cls, lengths: Sequence[int] | np.ndarray, episode_indices: Sequence[int] | None = None
+        cls,
+        lengths: Sequence[int] | np.ndarray,
+        episode_indices: Sequence[int] | np.ndarray | None = None,
     ) -> Segments:
         lengths = np.asarray(lengths)
         if lengths.ndim != 1 or (lengths.size and not np.issubdtype(lengths.dtype, np.integer)):
             raise ValueError(f"lengths must be a 1-D array of integers, got {lengths!r}")
         lengths = lengths.astype(np.int64)
+        episodes: np.ndarray
         if episode_indices is None:
             episodes = np.arange(lengths.size, dtype=np.int64)
         else:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 
@@ -31,7 +31,7 @@ def _prefix(where: str | None) -> str:
     return f"{where}: " if where else ""
 
 
-def is_int(value: Any) -> bool:
+def is_int(value: Any) -> TypeGuard[int]:
     """A Python or numpy integer, but not a bool."""
     return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
@@ -128,7 +128,7 @@ def check_gripper_dims(
     if dims is None:
         return None
     if is_int(dims):
-        dims = (int(dims),)  # type: ignore[arg-type]
+        dims = (int(dims),)
     out: set[int] = set()
     for dim in dims:  # type: ignore[union-attr]
         if not is_int(dim):

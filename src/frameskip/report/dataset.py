@@ -9,8 +9,12 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from frameskip.visual.frames import FrameReader
 
 logger = logging.getLogger(__name__)
 
@@ -43,7 +47,7 @@ class DatasetLink:
                     f"the dataset {self.root} does not match the cache {cache.path}: episode "
                     f"{episode} has {info.length} frames there and {lengths[episode]} in the cache"
                 )
-        self._readers: dict[str | None, object] = {}
+        self._readers: dict[str | None, FrameReader] = {}
 
     @property
     def camera_keys(self) -> tuple[str, ...]:

@@ -197,17 +197,17 @@ def episode_figure(
     x = np.arange(t_len)
     ratios = sorted(view.retained, reverse=True)  # largest at the top, the thumbnails' last
     n_rows = len(ratios)
-    has_thumbs = thumbnails is not None and thumbnails.frames.size > 0
+    thumbs = thumbnails if thumbnails is not None and thumbnails.frames.size > 0 else None
     thumb_h = 0.0
-    if has_thumbs:
-        n = thumbnails.frames.size
-        h, w = thumbnails.images.shape[1:3]
+    if thumbs is not None:
+        n = thumbs.frames.size
+        h, w = thumbs.images.shape[1:3]
         thumb_h = min(2.0, (width / max(n, 6)) * 0.9 * h / w + 0.3)
     elif note:
         thumb_h = 0.35
     heights = [2.6, 0.42, 0.34 * n_rows + 0.5] + ([thumb_h] if thumb_h else [])
     fig = _new_figure(width, sum(heights) + 1.0)
-    fig.get_layout_engine().set(h_pad=0.04, hspace=0.02)
+    fig.get_layout_engine().set(h_pad=0.04, hspace=0.02)  # type: ignore[union-attr,call-arg]
     grid = fig.add_gridspec(len(heights), 1, height_ratios=heights)
 
     ax = fig.add_subplot(grid[0])
@@ -262,8 +262,8 @@ def episode_figure(
 
     fig.suptitle(_title(view), fontsize=10, linespacing=1.5)
 
-    if has_thumbs:
-        _draw_thumbnails(fig, grid[3], rows, thumbnails, view)
+    if thumbs is not None:
+        _draw_thumbnails(fig, grid[3], rows, thumbs, view)
     elif note:
         nax = fig.add_subplot(grid[3])
         nax.set_gid("thumbnail-note")
@@ -489,7 +489,7 @@ def achieved_figure(achieved: Mapping[float, np.ndarray], width: float = 6.4) ->
     fig = _new_figure(width, 3.0)
     ax = fig.add_subplot()
     ax.set_gid("achieved")
-    bins = np.linspace(0, 1, 101)
+    bins = np.linspace(0, 1, 101).tolist()
     for i, (ratio, values) in enumerate(sorted(achieved.items())):
         color = _ratio_color(i)
         ax.hist(
@@ -517,9 +517,9 @@ def gap_figure(gaps: Mapping[float, np.ndarray], width: float = 6.4) -> Figure:
     ax.set_gid("gaps")
     biggest = max((int(np.max(g)) for g in gaps.values() if np.size(g)), default=1)
     if biggest <= 80:
-        bins = np.arange(0.5, biggest + 1.5)
+        bins = np.arange(0.5, biggest + 1.5).tolist()
     else:
-        bins = np.unique(np.round(np.geomspace(1, biggest + 1, 60))) - 0.5
+        bins = (np.unique(np.round(np.geomspace(1, biggest + 1, 60))) - 0.5).tolist()
         ax.set_xscale("log")
     for i, (ratio, values) in enumerate(sorted(gaps.items())):
         if np.size(values) == 0:

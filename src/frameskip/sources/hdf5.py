@@ -85,6 +85,7 @@ class HDF5Source(TrajectorySource):
     """Episodes of a robomimic / LIBERO HDF5 file (one demo group per episode)."""
 
     format = "hdf5-robomimic"
+    root: Path
 
     def __init__(
         self,

@@ -265,6 +265,7 @@ class _LeRobotSource(TrajectorySource):
     """Shared logic of the v3.0 and v2.1 readers."""
 
     format = "lerobot"
+    root: Path
     _versions: tuple[str, ...] = ()
 
     def __init__(
@@ -694,12 +695,12 @@ def _first_task(tasks: Any) -> str | None:
     return None
 
 
-_READERS: dict[str, type[_LeRobotSource]] = {
+_READERS: dict[str, type[LeRobotV30Source] | type[LeRobotV21Source]] = {
     v: cls for cls in (LeRobotV30Source, LeRobotV21Source) for v in cls._versions
 }
 
 
-def lerobot_reader(info: dict) -> type[_LeRobotSource]:
+def lerobot_reader(info: dict) -> type[LeRobotV30Source] | type[LeRobotV21Source]:
     """The reader class for a parsed ``meta/info.json`` (by its ``codebase_version``)."""
     version = str(info.get("codebase_version", ""))
     if version not in _READERS:
@@ -717,4 +718,4 @@ def open_lerobot(root: str | Path, **kwargs: Any) -> LeRobotV30Source | LeRobotV
         reader = lerobot_reader(info)
     except SourceError as err:
         raise SourceError(f"{root}: {err}") from None
-    return reader(root, **kwargs)  # type: ignore[abstract]
+    return reader(root, **kwargs)

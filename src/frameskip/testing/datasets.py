@@ -389,7 +389,7 @@ def _collect(trajectories: Sequence[Any]):
     has_state = [p[1] is not None for p in parts]
     if any(has_state) and not all(has_state):
         raise ValueError("either every trajectory has a state or none has")
-    if all(has_state) and len({p[1].shape[1] for p in parts}) != 1:
+    if all(has_state) and len({p[1].shape[1] for p in parts if p[1] is not None}) != 1:
         raise ValueError("trajectories have different state dims")
     return parts
 

@@ -32,7 +32,7 @@ class FrameReader(abc.ABC):
     camera: str
 
     @abc.abstractmethod
-    def read(self, episode: int, frames: Sequence[int]) -> np.ndarray:
+    def read(self, episode: int, frames: Sequence[int] | np.ndarray) -> np.ndarray:
         """Frames of ``episode`` at timesteps ``frames``; FrameError when unreadable."""
 
 
@@ -69,7 +69,9 @@ class LeRobotFrames(FrameReader):
         self.is_video = feature.get("dtype") == "video"
         self.v3 = source.format == "lerobot-v3.0"
         self.source = source
-        self._video_meta = self._load_video_meta() if self.is_video and self.v3 else None
+        self._video_meta: dict[int, tuple[int, int, float]] = (
+            self._load_video_meta() if self.is_video and self.v3 else {}
+        )
 
     def _load_video_meta(self) -> dict[int, tuple[int, int, float]]:
         import pyarrow.parquet as pq
@@ -110,12 +112,12 @@ class LeRobotFrames(FrameReader):
         )
         return self.root / rel, 0.0
 
-    def read(self, episode: int, frames: Sequence[int]) -> np.ndarray:
-        frames = np.asarray(frames, dtype=np.int64)
+    def read(self, episode: int, frames: Sequence[int] | np.ndarray) -> np.ndarray:
+        wanted = np.asarray(frames, dtype=np.int64)
         if self.is_video:
             path, start = self._video_path(episode)
-            return decode_video(path, start + frames / self.fps, self.fps, episode)
-        return self._read_images(episode, frames)
+            return decode_video(path, start + wanted / self.fps, self.fps, episode)
+        return self._read_images(episode, wanted)
 
     def _read_images(self, episode: int, frames: np.ndarray) -> np.ndarray:
         import pyarrow.parquet as pq
@@ -137,6 +139,8 @@ class LeRobotFrames(FrameReader):
             data = cell.get("bytes") if isinstance(cell, dict) else cell
             if data is None and isinstance(cell, dict) and cell.get("path"):
                 data = (self.root / cell["path"]).read_bytes()
+            if not isinstance(data, bytes):
+                raise FrameError(episode, f"frame {t} of camera {self.camera!r} holds no image")
             try:
                 out.append(np.asarray(Image.open(io.BytesIO(data)).convert("RGB")))
             except Exception as err:  # noqa: BLE001 - any decoder failure is a frame failure
@@ -156,20 +160,20 @@ class HDF5Frames(FrameReader):
         self.camera = camera
         self.source = source
 
-    def read(self, episode: int, frames: Sequence[int]) -> np.ndarray:
+    def read(self, episode: int, frames: Sequence[int] | np.ndarray) -> np.ndarray:
         import h5py
 
-        frames = np.asarray(frames, dtype=np.int64)
+        wanted = np.asarray(frames, dtype=np.int64)
         with h5py.File(self.path, "r") as f:
             group = f"data/demo_{episode}/obs/{self.camera}"
             if group not in f:
                 raise FrameError(episode, f"no image array {group} in {self.path.name}")
             images = f[group]
-            if frames.size and frames.max() >= images.shape[0]:
+            if wanted.size and wanted.max() >= images.shape[0]:
                 raise FrameError(
-                    episode, f"{group} has {images.shape[0]} frames, asked for {frames.max()}"
+                    episode, f"{group} has {images.shape[0]} frames, asked for {wanted.max()}"
                 )
-            return np.asarray(images[np.sort(frames)])
+            return np.asarray(images[np.sort(wanted)])
 
 
 def _take_frame(frame, targets: np.ndarray, i: int, tol: float, out: list, name: str, episode: int):
@@ -237,4 +241,4 @@ def decode_video(path: Path, timestamps: np.ndarray, fps: float, episode: int) -
         raise FrameError(
             episode, f"{path.name}: the video ends before {targets[i]:.3f} s (truncated?)"
         )
-    return np.stack(out)
+    return np.stack([f for f in out if f is not None])  # all filled: i == targets.size
