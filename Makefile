@@ -5,7 +5,7 @@ SHELL := /bin/bash
 PYTHON ?= $(shell for p in python3.12 $$HOME/.pyenv/versions/3.12*/bin/python3.12 /usr/bin/python3.12 /usr/local/bin/python3.12; do $$p -c 'import sys' >/dev/null 2>&1 && { echo $$p; break; }; done)
 VENV := .venv
 BIN := $(VENV)/bin
-EXTRAS := data,lerobot,vac,report,bench,dev
+EXTRAS := data,lerobot,vac,report,bench,torch,dev
 STAMP := $(VENV)/.installed-$(EXTRAS)
 
 .PHONY: setup system-deps demo test test-fast lint format bench clean
