@@ -36,6 +36,7 @@ __all__ = [
     "SourceError",
     "SourceKeyError",
     "Trajectory",
+    "IndexedSource",
     "TrajectorySource",
     "diff_fingerprint_details",
     "fingerprint_from_details",
@@ -306,4 +307,48 @@ class TrajectorySource(abc.ABC):
         root = f" root={str(self.root)!r}" if self.root is not None else ""
         return (
             f"<{type(self).__name__} format={self.format!r}{root} action_key={self.action_key!r}>"
+        )
+
+
+class IndexedSource(TrajectorySource):
+    """A source whose episode table (ids, lengths, global offsets, tasks) is known when it is
+    opened: subclasses call :meth:`_set_episodes` once and get ``episodes()``, episode
+    selection and the :class:`ActionTable` layout."""
+
+    _ids: np.ndarray
+    _lengths: np.ndarray
+    _from: np.ndarray
+    _pos: dict[int, int]
+    _infos: list[EpisodeInfo]
+
+    def _set_episodes(
+        self,
+        ids: np.ndarray,
+        lengths: np.ndarray,
+        global_from: np.ndarray,
+        tasks: Sequence[str | None],
+    ) -> None:
+        """Record the episode table, sorted by id (all (E,); ``global_from`` int64)."""
+        self._ids, self._lengths, self._from = ids, lengths, global_from
+        self._pos = {int(e): i for i, e in enumerate(ids)}
+        self._infos = [
+            EpisodeInfo(int(e), int(n), int(g), None if t is None else str(t))
+            for e, n, g, t in zip(ids, lengths, global_from, tasks, strict=True)
+        ]
+
+    def episodes(self) -> list[EpisodeInfo]:
+        return list(self._infos)
+
+    def _select(self, episodes: Sequence[int] | None) -> tuple[np.ndarray, np.ndarray]:
+        """The requested episode ids (sorted, checked) and their positions in the table."""
+        sel = select_episode_ids(self._ids, episodes, self.name)
+        return sel, np.asarray([self._pos[int(e)] for e in sel], dtype=np.int64)
+
+    def _action_table(self, actions: np.ndarray, sel: np.ndarray, pos: np.ndarray) -> ActionTable:
+        """The :class:`ActionTable` of episodes ``sel`` (positions ``pos``) from their rows."""
+        return ActionTable(
+            actions=actions,
+            lengths=self._lengths[pos].copy(),
+            episode_indices=sel.copy(),
+            global_from=self._from[pos].copy(),
         )

@@ -29,13 +29,11 @@ import numpy as np
 from .base import (
     ActionTable,
     DatasetNotFoundError,
-    EpisodeInfo,
+    IndexedSource,
     SourceError,
     SourceKeyError,
     Trajectory,
-    TrajectorySource,
     normalize_gripper_dims,
-    select_episode_ids,
 )
 
 logger = logging.getLogger(__name__)
@@ -81,7 +79,7 @@ def _task_and_rate(attrs: Any) -> tuple[str | None, float | None, dict]:
     return (str(task) if task else None), fps, env_args
 
 
-class HDF5Source(TrajectorySource):
+class HDF5Source(IndexedSource):
     """Episodes of a robomimic / LIBERO HDF5 file (one demo group per episode)."""
 
     format = "hdf5-robomimic"
@@ -136,11 +134,7 @@ class HDF5Source(TrajectorySource):
         self.action_names = None
         dims = -1 if gripper_dims is None else gripper_dims
         self.gripper_dims = normalize_gripper_dims(dims, self.action_dim, str(self.root))
-        self._pos = {int(e): i for i, e in enumerate(self._ids)}
-        self._infos = [
-            EpisodeInfo(int(e), int(n), int(g), self._task)
-            for e, n, g in zip(self._ids, self._lengths, self._from, strict=True)
-        ]
+        self._set_episodes(self._ids, self._lengths, self._from, [self._task] * self._ids.size)
 
     def _demo_groups(self, data) -> list[tuple[int, str]]:
         """``(N, "demo_N")`` for every demo group, sorted by N."""
@@ -200,9 +194,6 @@ class HDF5Source(TrajectorySource):
             f"group); obs keys: {', '.join(avail)}; demo keys: {', '.join(sorted(grp.keys()))}"
         )
 
-    def episodes(self) -> list[EpisodeInfo]:
-        return list(self._infos)
-
     def _open(self):
         try:
             return _h5py().File(self.root, "r")
@@ -210,8 +201,7 @@ class HDF5Source(TrajectorySource):
             raise SourceError(f"cannot open HDF5 file {self.root}: {exc}") from exc
 
     def read_actions(self, episodes: Sequence[int] | None = None) -> ActionTable:
-        sel = select_episode_ids(self._ids, episodes, str(self.root))
-        pos = np.asarray([self._pos[int(e)] for e in sel], dtype=np.int64)
+        sel, pos = self._select(episodes)
         lengths = self._lengths[pos]
         out = np.empty((int(lengths.sum()), self.action_dim), dtype=np.float64)
         row = 0
@@ -227,18 +217,13 @@ class HDF5Source(TrajectorySource):
                     ) from exc
                 out[row : row + int(n)] = arr.reshape(int(n), self.action_dim)
                 row += int(n)
-        return ActionTable(
-            actions=out,
-            lengths=lengths.copy(),
-            episode_indices=sel.copy(),
-            global_from=self._from[pos].copy(),
-        )
+        return self._action_table(out, sel, pos)
 
     def iter_trajectories(
         self, episodes: Sequence[int] | None = None, state_keys: Sequence[str] = ()
     ) -> Iterator[Trajectory]:
         keys = tuple(state_keys) or self.state_keys
-        sel = select_episode_ids(self._ids, episodes, str(self.root))
+        sel, _ = self._select(episodes)
         with self._open() as fh:
             data = fh["data"]
             for e in sel:

@@ -34,14 +34,12 @@ import numpy as np
 from .base import (
     ActionTable,
     DatasetNotFoundError,
-    EpisodeInfo,
+    IndexedSource,
     SourceError,
     SourceKeyError,
     Trajectory,
-    TrajectorySource,
     gripper_dims_from_names,
     normalize_gripper_dims,
-    select_episode_ids,
 )
 
 logger = logging.getLogger(__name__)
@@ -261,7 +259,7 @@ class _EpisodeMeta:
     file_key: np.ndarray | None = None
 
 
-class _LeRobotSource(TrajectorySource):
+class _LeRobotSource(IndexedSource):
     """Shared logic of the v3.0 and v2.1 readers."""
 
     format = "lerobot"
@@ -324,18 +322,13 @@ class _LeRobotSource(TrajectorySource):
             )
 
         meta = self._load_episode_meta()
-        self._ids, self._lengths, self._from = meta.ids, meta.lengths, meta.global_from
-        self._tasks, self._file_key = meta.tasks, meta.file_key
+        self._set_episodes(meta.ids, meta.lengths, meta.global_from, meta.tasks)
+        self._file_key = meta.file_key
         if self._ids.size == 0:
             raise SourceError(f"{self.root}: the dataset has zero episodes")
         if np.any(self._ids[1:] == self._ids[:-1]):
             dup = int(self._ids[1:][self._ids[1:] == self._ids[:-1]][0])
             raise SourceError(f"{self.root}: episode {dup} appears twice in the episode metadata")
-        self._pos = {int(e): i for i, e in enumerate(self._ids)}
-        self._infos = [
-            EpisodeInfo(int(e), int(n), int(g), t)
-            for e, n, g, t in zip(self._ids, self._lengths, self._from, self._tasks, strict=True)
-        ]
         logger.debug(
             "%s: %s, %d episodes, %d frames, action %r D=%d",
             self.root,
@@ -373,9 +366,6 @@ class _LeRobotSource(TrajectorySource):
                 )
             if self.features[k].get("dtype") in (*_CAMERA_DTYPES, "string"):
                 raise SourceError(f"{self.root}: state key {k!r} is not a numeric feature")
-
-    def episodes(self) -> list[EpisodeInfo]:
-        return list(self._infos)
 
     def _where(self, files: Sequence[Path]) -> str:
         if len(files) == 1:
@@ -465,18 +455,12 @@ class _LeRobotSource(TrajectorySource):
 
     def read_actions(self, episodes: Sequence[int] | None = None) -> ActionTable:
         t0 = time.perf_counter()
-        sel = select_episode_ids(self._ids, episodes, str(self.root))
+        sel, pos = self._select(episodes)
         groups = self._file_groups(sel)
         files = [f for g in groups for f in g[0]]
         needs_filter = any(g[2] for g in groups)
         cols, offsets = self._read_group(files, sel, needs_filter, [self.action_key])
-        pos = np.asarray([self._pos[int(e)] for e in sel], dtype=np.int64)
-        table = ActionTable(
-            actions=cols[self.action_key],
-            lengths=np.diff(offsets),
-            episode_indices=sel.copy(),
-            global_from=self._from[pos].copy(),
-        )
+        table = self._action_table(cols[self.action_key], sel, pos)  # lengths were checked
         logger.debug(
             "%s: read %d actions of %d episodes from %d files in %.3fs",
             self.root,
@@ -492,7 +476,7 @@ class _LeRobotSource(TrajectorySource):
     ) -> Iterator[Trajectory]:
         keys = tuple(state_keys) or self.state_keys
         self._check_state_keys(keys)
-        sel = select_episode_ids(self._ids, episodes, str(self.root))
+        sel, _ = self._select(episodes)
         groups = self._file_groups(sel)
         # Episodes are yielded in ascending id order; read everything at once in the
         # (unusual) case where file groups interleave episode ids.

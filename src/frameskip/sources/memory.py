@@ -11,13 +11,11 @@ from frameskip.validation import check_actions
 
 from .base import (
     ActionTable,
-    EpisodeInfo,
+    IndexedSource,
     SourceKeyError,
     Trajectory,
-    TrajectorySource,
     gripper_dims_from_names,
     normalize_gripper_dims,
-    select_episode_ids,
 )
 
 __all__ = ["MemorySource"]
@@ -54,7 +52,7 @@ def _episode_states(i: int, states: Mapping[str, Any], rows: int) -> dict[str, n
     return out
 
 
-class MemorySource(TrajectorySource):
+class MemorySource(IndexedSource):
     """Episodes held in memory.
 
     ``actions``: one ``(T_k, D)`` array per episode (1-D becomes ``(T_k, 1)``); every
@@ -106,14 +104,10 @@ class MemorySource(TrajectorySource):
         self._actions = [arrays[i] for i in order]
         self._states = [state_dicts[i] for i in order]
         task_list = [None] * n if tasks is None else [tasks[i] for i in order]
-        self._lengths = np.asarray([a.shape[0] for a in self._actions], dtype=np.int64)
-        self._from = np.zeros(n, dtype=np.int64)
-        np.cumsum(self._lengths[:-1], out=self._from[1:])
-        self._pos = {int(e): i for i, e in enumerate(self._ids)}
-        self._infos = [
-            EpisodeInfo(int(e), int(t), int(g), None if task is None else str(task))
-            for e, t, g, task in zip(self._ids, self._lengths, self._from, task_list, strict=True)
-        ]
+        lengths = np.asarray([a.shape[0] for a in self._actions], dtype=np.int64)
+        global_from = np.zeros(n, dtype=np.int64)
+        np.cumsum(lengths[:-1], out=global_from[1:])
+        self._set_episodes(self._ids, lengths, global_from, task_list)
 
         self.root = None
         self.action_key = action_key
@@ -131,24 +125,15 @@ class MemorySource(TrajectorySource):
             self.gripper_dims = normalize_gripper_dims(gripper_dims, dim, "MemorySource")
         self.state_keys = tuple(state_keys)
 
-    def episodes(self) -> list[EpisodeInfo]:
-        return list(self._infos)
-
     def read_actions(self, episodes: Sequence[int] | None = None) -> ActionTable:
-        sel = select_episode_ids(self._ids, episodes, self.name)
-        pos = [self._pos[int(e)] for e in sel]
-        return ActionTable(
-            actions=np.concatenate([self._actions[p] for p in pos], axis=0),
-            lengths=self._lengths[pos].copy(),
-            episode_indices=sel.copy(),
-            global_from=self._from[pos].copy(),
-        )
+        sel, pos = self._select(episodes)
+        return self._action_table(np.concatenate([self._actions[p] for p in pos]), sel, pos)
 
     def iter_trajectories(
         self, episodes: Sequence[int] | None = None, state_keys: Sequence[str] = ()
     ) -> Iterator[Trajectory]:
         keys = tuple(state_keys) or self.state_keys
-        sel = select_episode_ids(self._ids, episodes, self.name)
+        sel, _ = self._select(episodes)
         for e in sel:
             p = self._pos[int(e)]
             states = {}
