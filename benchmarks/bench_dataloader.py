@@ -447,8 +447,7 @@ def main() -> None:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
         from frameskip import Cache
-        from frameskip.testing import make_lerobot_demo_dataset, write_lerobot_v30_dataset
-        from frameskip.testing import make_set
+        from frameskip.testing import make_lerobot_demo_dataset, make_set, write_lerobot_v30_dataset
         from frameskip.training import FrameSkipDataset
 
         datasets.disable_progress_bars()
