@@ -173,3 +173,14 @@ def test_bad_input_gives_one_clear_line(lerobot_v30, tmp_path, args, code, messa
     assert isinstance(result.exception, SystemExit), result.exception  # nothing escaped
     assert message.format(**fill) in result.output  # the message as written, quotes kept
     assert "Traceback" not in result.output and "Aborted" not in result.output
+
+
+def test_a_truncated_cache_array_is_an_error_not_aborted(tmp_path, pick_place):
+    from frameskip import Cache
+
+    cache = Cache.build([ep["actions"] for ep in pick_place[:3]], ratios=[0.2], out=tmp_path / "c")
+    (cache.path / "episodes.npy").write_bytes(b"")  # truncated to nothing
+    result = CliRunner().invoke(main, ["info", str(cache.path)])
+    assert result.exit_code == 1 and isinstance(result.exception, SystemExit)
+    assert result.output.startswith("Error: ") and result.output.count("\n") == 1
+    assert "Aborted" not in result.output and "Traceback" not in result.output
