@@ -202,11 +202,14 @@ def test_nan_actions_are_passed_through(tmp_path, pick_place):
     eps = [dict(e) for e in pick_place[:2]]
     eps[1] = dict(eps[1], actions=eps[1]["actions"].copy())
     eps[1]["actions"][3, 2] = np.nan
+    shas = set()
     for writer in (write_lerobot_v30_dataset, write_lerobot_v21_dataset):
         src = open_source(writer(tmp_path / writer.__name__, eps))
         table = src.read_actions()
         assert np.isnan(table.actions).sum() == 1
-        assert src.fingerprint()
+        assert np.isnan(table.actions[len(eps[0]["actions"]) + 3, 2])  # where it was written
+        shas.add(src.fingerprint_details()["actions_sha"])
+    assert len(shas) == 1  # the NaN is hashed the same way from both layouts
 
 
 # --------------------------------------------------------------------------- v2.1
