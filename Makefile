@@ -5,10 +5,10 @@ SHELL := /bin/bash
 PYTHON ?= $(shell for p in python3.12 $$HOME/.pyenv/versions/3.12*/bin/python3.12 /usr/bin/python3.12 /usr/local/bin/python3.12; do $$p -c 'import sys' >/dev/null 2>&1 && { echo $$p; break; }; done)
 VENV := .venv
 BIN := $(VENV)/bin
-EXTRAS := data,lerobot,vac,report,bench,rlds,dev
+EXTRAS := data,lerobot,vac,report,bench,rlds,torch,dev
 STAMP := $(VENV)/.installed-$(EXTRAS)
 
-.PHONY: setup system-deps demo test lint format bench clean
+.PHONY: setup system-deps demo test test-fast lint format bench clean
 
 $(STAMP): pyproject.toml
 	@test -n "$(PYTHON)" || { echo "error: Python 3.12 not found (set PYTHON=/path/to/python3.12)"; exit 1; }
@@ -36,9 +36,13 @@ demo: setup  ## the main job on a small default input
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 
 test: lint  ## lint, then the whole test suite
 	$(BIN)/pytest -q
+
+test-fast: setup  ## the fast core only (no slow or integration tests), in seconds
+	$(BIN)/pytest -q -m "not slow and not integration"
 
 format: setup
 	$(BIN)/ruff format .

@@ -330,7 +330,8 @@ def write_from_scores(
             getattr(scores, name), dtype=array_dtype(f"scores/{name}")
         )
     arrays.update(_ratio_arrays(views, arrays["global_from"]))
-    manifest = _manifest(req, inputs, req.details, _achieved_summary(views, table.num_frames))
+    details = req.details if req.details is not None else req.source.fingerprint_details(table)
+    manifest = _manifest(req, inputs, details, _achieved_summary(views, table.num_frames))
     manifest["vac"] = vac_manifest(req.vac, vac_result)
     manifest["failures"] = [] if vac_result is None else list(vac_result.failures)
     manifest["timings"] = {"read_s": timings.read, "score_s": timings.score}
