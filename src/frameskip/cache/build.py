@@ -42,7 +42,7 @@ from frameskip.cache.format import (
 from frameskip.cache.store import BuildTimings, Cache, mismatches
 from frameskip.config import FrameSkipConfig, resolve_config
 from frameskip.cues.avi import action_scale as compute_action_scale
-from frameskip.cues.tpi import GaussianPrior
+from frameskip.cues.tpi import prior_from_config
 from frameskip.fileio import (
     TMP_MARK,
     atomic_directory,
@@ -52,10 +52,11 @@ from frameskip.fileio import (
     write_json_atomic,
     write_text_atomic,
 )
-from frameskip.prune import RetainedView, check_ratio, prune_batch
+from frameskip.prune import RetainedView, prune_batch
 from frameskip.scoring import FrameScores
 from frameskip.segments import Segments, check_finite
 from frameskip.sources.base import fingerprint_from_details
+from frameskip.validation import check_ratio
 
 logger = logging.getLogger(__name__)
 
@@ -544,17 +545,15 @@ def _check_global_layout(table, name: str) -> None:
 
 
 def _resolve_prior(cfg: FrameSkipConfig, annotations: Annotations | None, table):
-    if cfg.importance.tpi_prior == "gmm":
-        if annotations is None:
-            raise ValueError(
-                "importance.tpi_prior is 'gmm' but no stage annotations were given "
-                "(--annotations FILE; `frameskip annotate` proposes them)"
-            )
+    """The progress prior the config names, fitted to the annotations (checked against the
+    dataset's episode lengths) where it needs data."""
+    stages = None
+    if annotations is not None:
         annotations.check_lengths(
             dict(zip(table.episode_indices.tolist(), table.lengths.tolist())), "the dataset"
         )
-        return annotations.fit_prior(cfg.importance.gmm_components, cfg.importance.gmm_seed)
-    return GaussianPrior(sigma2=cfg.importance.tpi_sigma2)
+        stages = annotations.progress_values()
+    return prior_from_config(cfg.importance, stages)
 
 
 def _achieved_summary(views: dict[float, RetainedView], n_frames: int) -> dict[str, dict]:

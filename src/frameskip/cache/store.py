@@ -31,10 +31,11 @@ from frameskip.cache.format import (
     read_pointer,
 )
 from frameskip.config import FrameSkipConfig, resolve_config
-from frameskip.prune import RetainedView, check_ratio, prune_batch, target_counts
+from frameskip.prune import RetainedView, prune_batch, target_counts
 from frameskip.scoring import FrameScores
 from frameskip.segments import Segments
 from frameskip.sources.base import diff_fingerprint_details, fingerprint_from_details
+from frameskip.validation import check_ratio
 
 logger = logging.getLogger(__name__)
 
