@@ -38,12 +38,6 @@ def fsync_dir(path: Path) -> None:
             os.close(fd)
 
 
-def fsync_file(path: Path) -> None:
-    """Flush a file already written (e.g. through a memory map) to disk."""
-    with open(path, "rb+") as fh:
-        os.fsync(fh.fileno())
-
-
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:
     """Replace ``path`` with ``data`` atomically (a reader never sees a partial file)."""
     path = Path(path)
@@ -143,7 +137,6 @@ def locked(path: str | Path, *, timeout: float = -1) -> Iterator[None]:
 __all__ = [
     "atomic_directory",
     "fsync_dir",
-    "fsync_file",
     "locked",
     "remove_temporaries",
     "save_npy",

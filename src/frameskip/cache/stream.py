@@ -32,7 +32,6 @@ from frameskip.cache.build import (
 )
 from frameskip.cache.format import SCORE_FIELDS, array_dtype, describe_file, ratio_key
 from frameskip.cache.store import BuildTimings, Cache
-from frameskip.fileio import fsync_file
 from frameskip.prune import RetainedView
 from frameskip.segments import Segments, check_finite
 from frameskip.sources.base import ActionDigest, ActionTable
@@ -142,14 +141,13 @@ class _StreamWriter:
         ends = layout.global_from + layout.lengths
         self.frames_dtype = np.int32 if e == 0 or int(ends.max()) - 1 < 2**31 else np.int64
         (tmp / "scores").mkdir(parents=True)
+        # Chunks arrive in order, so every file is written sequentially (no memory map:
+        # dirty mapped pages would count against the process's memory).
         self.scores = {}
         for name in SCORE_FIELDS:
-            self.scores[name] = np.lib.format.open_memmap(
-                tmp / "scores" / f"{name}.npy",
-                mode="w+",
-                dtype=array_dtype(f"scores/{name}"),
-                shape=(n,),
-            )
+            fh = open(tmp / "scores" / f"{name}.npy", "wb")  # noqa: SIM115 - closed in finish
+            _write_header(fh, array_dtype(f"scores/{name}"), n)
+            self.scores[name] = fh
         self.counts = {r: np.zeros(e, dtype=np.int64) for r in ratios}
         self.achieved = {r: np.zeros(e, dtype=np.float64) for r in ratios}
         self.raw = {}
@@ -161,10 +159,11 @@ class _StreamWriter:
         self.frame_pos = 0
 
     def add(self, chunk: ActionTable, result) -> None:
-        a, b = self.frame_pos, self.frame_pos + chunk.num_frames
+        b = self.frame_pos + chunk.num_frames
         p, q = self.episode_pos, self.episode_pos + chunk.num_episodes
-        for name, out in self.scores.items():
-            out[a:b] = getattr(result.scores, name)
+        for name, fh in self.scores.items():
+            values = np.asarray(getattr(result.scores, name), dtype=array_dtype(f"scores/{name}"))
+            fh.write(np.ascontiguousarray(values).tobytes())
         for r in self.ratios:
             view = result.views[r]
             counts = np.diff(view.offsets)
@@ -182,14 +181,16 @@ class _StreamWriter:
                 f"read {self.episode_pos} of the dataset's {self.layout.num_episodes} episodes"
             )
         files = {}
-        for name, out in self.scores.items():
-            out.flush()
-            file = Path(out.filename)
-            del out
-            fsync_file(file)
-            files[f"scores/{name}.npy"] = describe_file(
-                file, array_dtype(f"scores/{name}"), (self.layout.num_frames,)
-            )
+        for name, fh in self.scores.items():
+            _close_durably(fh)
+            file = Path(fh.name)
+            dtype = array_dtype(f"scores/{name}")
+            expected = _header_size(dtype, self.layout.num_frames) + self.frame_pos * dtype.itemsize
+            if file.stat().st_size != expected:
+                raise ValueError(
+                    f"{file}: {file.stat().st_size} bytes written, expected {expected}"
+                )
+            files[f"scores/{name}.npy"] = describe_file(file, dtype, (self.layout.num_frames,))
         self.scores.clear()
         views = {}
         tables = {
@@ -214,14 +215,33 @@ class _StreamWriter:
         return files, views
 
 
+def _write_header(fh, dtype: np.dtype, count: int) -> None:
+    """The ``.npy`` header of a 1-D array of ``count`` values of ``dtype`` (as np.save)."""
+    header = {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False}
+    np.lib.format.write_array_header_1_0(fh, {**header, "shape": (count,)})
+
+
+def _header_size(dtype: np.dtype, count: int) -> int:
+    import io
+
+    buffer = io.BytesIO()
+    _write_header(buffer, dtype, count)
+    return buffer.tell()
+
+
+def _close_durably(fh) -> None:
+    fh.flush()
+    os.fsync(fh.fileno())
+    fh.close()
+
+
 def _raw_to_npy(raw: Path, npy: Path, dtype, count: int) -> dict:
     """Give the appended raw values of ``raw`` an ``.npy`` header; the file's entry."""
     dtype = np.dtype(dtype)
     if raw.stat().st_size != count * dtype.itemsize:
         raise ValueError(f"{raw}: {raw.stat().st_size} bytes written, expected {count} values")
     with open(npy, "wb") as out, open(raw, "rb") as src:
-        header = {"descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False}
-        np.lib.format.write_array_header_1_0(out, {**header, "shape": (count,)})
+        _write_header(out, dtype, count)
         shutil.copyfileobj(src, out, 1 << 20)
         out.flush()
         os.fsync(out.fileno())
