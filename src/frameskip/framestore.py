@@ -378,9 +378,7 @@ def build_store(
 
     Returns a :class:`BuildReport`; an existing store matching every setting is kept.
     """
-    ratio = float(ratio)
-    if ratio not in cache.ratios:
-        raise KeyError(f"ratio {ratio} is not in the cache {cache.path} (cached: {cache.ratios})")
+    ratio = cache.resolve_ratio(ratio)  # within 1e-6; KeyError naming the cached ratios
     if size is not None and (isinstance(size, bool) or int(size) < 1):
         raise ValueError(f"size must be a positive number of pixels, got {size!r}")
     offsets = sorted({int(d) for d in delta_indices})

@@ -338,3 +338,40 @@ def test_getitems_uses_the_base_batch_path_and_mixed_ratios(toy_cache):
     assert calls == [ds.remap_index(np.arange(6), 0.2).tolist()]
     with pytest.raises(IndexError, match=f"^{len(ds)}$"):
         ds.__getitems__([(0, 0.2), (len(ds), 0.2)])
+
+
+def test_a_ratio_read_back_from_float32_is_the_cached_ratio(tmp_path):
+    import torch
+
+    from frameskip.cache import Cache
+    from frameskip.sources import MemorySource
+    from frameskip.testing import make_set
+    from frameskip.training import FrameSkipDataset
+
+    data = make_set(6, min_len=40, max_len=80, seed=2)
+    source = MemorySource([data.trajectory(i) for i in range(6)], gripper_dims=[6])
+    cache = Cache.build(source, ratios=[0.2], out=tmp_path / "c")
+
+    class Frames(torch.utils.data.Dataset):
+        def __len__(self):
+            return source.num_frames
+
+        def __getitem__(self, i):
+            return {"index": torch.tensor(i)}
+
+        def frameskip_episodes(self):
+            from frameskip.training import EpisodeLayout
+
+            infos = source.episodes()
+            return EpisodeLayout(
+                np.array([e.episode_index for e in infos]),
+                np.array([e.global_from for e in infos]),
+                np.array([e.length for e in infos]),
+            )
+
+    ds = FrameSkipDataset(Frames(), cache)
+    r32 = float(torch.tensor(0.2, dtype=torch.float32))
+    assert r32 != 0.2
+    picked = [int(ds[(i, r32)]["index"]) for i in range(len(ds))]
+    assert picked == [int(ds[(i, 0.2)]["index"]) for i in range(len(ds))]
+    assert set(picked) <= set(cache.retained_global(0.2)[0].tolist())

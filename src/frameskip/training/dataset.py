@@ -33,7 +33,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from frameskip.cache import Cache, CacheMismatchError
+from frameskip.cache import Cache
+from frameskip.cache.format import CacheMismatchError, match_ratio
 from frameskip.prune import check_ratio
 
 METADATA_KEY = "frameskip"
@@ -249,9 +250,12 @@ class FrameSkipDataset(torch.utils.data.Dataset):
         return self._kept[ratio]
 
     def resolve_ratio(self, ratio: float) -> float:
-        """This dataset's ratio for a schedule ratio (after ``ratio_map``)."""
+        """This dataset's ratio for a schedule ratio (after ``ratio_map``), as cached: ratios
+        match within 1e-6, so one read back from a float32 tensor is found."""
         ratio = check_ratio(ratio)
-        return self.ratio_map.get(ratio, ratio)
+        mapped = match_ratio(ratio, self.ratio_map)
+        ratio = self.ratio_map[mapped] if mapped is not None else ratio
+        return match_ratio(ratio, self.cache.ratios) or ratio
 
     def remap_index(self, index, ratio: float):
         """Dataset position(s) actually loaded for ``index`` at ``ratio``; vectorised."""

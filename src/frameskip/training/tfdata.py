@@ -66,11 +66,7 @@ def _tf():
 def remapped_timesteps(cache: Cache, ratio: float) -> list[np.ndarray]:
     """Per cached episode (in ``cache.episodes`` order), ``(T,)`` int64: the timestep each
     step t is served from at ``ratio`` (first retained >= t, else the last retained)."""
-    ratio = check_ratio(ratio)
-    if ratio not in cache.ratios:
-        raise KeyError(
-            f"ratio {ratio} is not in the cache {cache.path}; cached ratios: {cache.ratios}"
-        )
+    ratio = cache.resolve_ratio(check_ratio(ratio))  # within 1e-6; KeyError names the cached
     out = []
     for ep, length in zip(cache.episodes.tolist(), cache.lengths.tolist(), strict=True):
         retained = cache.retained(int(ep), ratio)
