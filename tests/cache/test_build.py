@@ -284,3 +284,25 @@ def test_kill_during_build_leaves_nothing_loadable_and_next_run_completes(tmp_pa
     cache = Cache.build(lerobot_v30, out=tmp_path / "c")
     assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["CURRENT", cache.generation]
     cross_check(cache, open_source(lerobot_v30), [0.2])
+
+
+def test_a_cache_that_fails_verification_is_rebuilt_not_reused(memory_source, tmp_path):
+    from frameskip.cache.format import read_pointer
+
+    first = Cache.build(memory_source, ratios=RATIOS, out=tmp_path / "c")
+    expect = first.retained(104, 0.2).tolist()
+    file = tmp_path / "c" / read_pointer(tmp_path / "c") / "ratios" / "r0.2" / "frames.npy"
+    frames = np.load(file)
+    np.save(file, np.roll(frames, 1))  # same size and dtype: only verification can tell
+    again = Cache.build(memory_source, ratios=RATIOS, out=tmp_path / "c")
+    assert again.build_id != first.build_id  # rebuilt, not reused
+    assert again.retained(104, 0.2).tolist() == expect
+    assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["CURRENT", again.generation]
+
+
+def test_an_existing_folder_that_is_not_a_cache_is_refused(memory_source, tmp_path):
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep me")
+    with pytest.raises(CacheError, match="exists and is not a FrameSkip cache"):
+        Cache.build(memory_source, out=tmp_path / "mine")
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "keep me"
