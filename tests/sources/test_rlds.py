@@ -3,7 +3,13 @@ and bad input."""
 
 from __future__ import annotations
 
+import io
+import os
+import pickle
 import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +22,7 @@ from frameskip.sources import (
     open_source,
 )
 
-tfds = pytest.importorskip("tensorflow_datasets")
+tfds = pytest.importorskip("tensorflow_datasets")  # imports no TensorFlow
 
 SIZE = 24
 
@@ -44,11 +50,61 @@ def trajectories(pick_place, n=None):
     return out
 
 
-def write(root, trajs, **kw):
-    from frameskip.testing.rlds import write_rlds_dataset
+def png(frame):
+    from PIL import Image
 
-    kw.setdefault("image_formats", {"image": "jpeg", "wrist_image": "png"})
-    return write_rlds_dataset(root, trajs, **kw)
+    buf = io.BytesIO()
+    Image.fromarray(frame).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def no_images(trajs):
+    return [{k: v for k, v in t.items() if k != "images"} for t in trajs]
+
+
+def variants(trajs):
+    """Every dataset the tests read: name -> (trajectories, writer options)."""
+    out = {"main": (trajs, {"num_shards": 3})}
+    changed = [dict(t) for t in trajs]
+    changed[3] = {**changed[3], "actions": np.array(changed[3]["actions"], copy=True)}
+    changed[3]["actions"][10, 2] += 0.5
+    out["changed"] = (changed, {})
+    for encoding in ("zlib", "bytes"):
+        out[encoding] = (no_images(trajs[:3]), {"num_shards": 1, "action_encoding": encoding})
+    vac = []
+    for k, traj in enumerate(trajs[:4]):
+        frames = [png(f) for f in traj["images"]["wrist_image"]]
+        if k == 2:
+            frames[0] = b"not an image at all"
+        vac.append({**traj, "images": {"wrist_image": frames}})
+    out["vac"] = (vac, {"image_formats": {"wrist_image": "png"}})
+    nan = no_images(trajs[:3])
+    nan[1] = {**nan[1], "actions": np.array(nan[1]["actions"], copy=True)}
+    nan[1]["actions"][17, 4] = np.nan
+    out["nan"] = (nan, {"num_shards": 2})
+    for flag, values in FLAG_CASES.items():
+        bad = no_images(trajs[:2])
+        bad[0] = {**bad[0], flag: values(len(bad[0]["actions"]))}
+        out[f"flag-{flag}"] = (bad, {"num_shards": 1})
+    open_end = no_images(trajs[:2])
+    open_end[1] = {**open_end[1], "is_terminal": np.zeros(len(open_end[1]["actions"]), bool)}
+    out["not-terminal"] = (open_end, {"num_shards": 1})
+    return out
+
+
+FLAG_CASES = {
+    "is_first": lambda n: np.arange(n) == 3,
+    "is_last": lambda n: (np.arange(n) == n - 1) | (np.arange(n) == 5),
+    "is_terminal": lambda n: np.arange(n) == 2,
+}
+
+WRITER = """
+import pickle, sys
+from frameskip.testing.rlds import write_rlds_dataset
+jobs = pickle.load(open(sys.argv[1], "rb"))
+for root, trajs, options in jobs:
+    print(write_rlds_dataset(root, trajs, **options))
+"""
 
 
 @pytest.fixture(scope="module")
@@ -57,8 +113,33 @@ def rlds_trajs(pick_place):
 
 
 @pytest.fixture(scope="module")
-def rlds_dir(tmp_path_factory, rlds_trajs):
-    return write(tmp_path_factory.mktemp("rlds"), rlds_trajs, num_shards=3)
+def written(tmp_path_factory, rlds_trajs):
+    """Every variant written by the TFDS writer, in one child process: TensorFlow (which
+    the writer needs and the reader does not) then never loads into the test process,
+    where it would break MuJoCo's EGL rendering of other tests."""
+    base = tmp_path_factory.mktemp("rlds")
+    jobs, names = [], []
+    for name, (trajs, options) in variants(rlds_trajs).items():
+        names.append(name)
+        options = {"image_formats": {"image": "jpeg", "wrist_image": "png"}, **options}
+        jobs.append((str(base / name), trajs, options))
+    (base / "jobs.pkl").write_bytes(pickle.dumps(jobs))
+    env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3"}
+    done = subprocess.run(
+        [sys.executable, "-c", WRITER, str(base / "jobs.pkl")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    paths = [Path(line) for line in done.stdout.splitlines() if line.startswith(str(base))]
+    return dict(zip(names, paths, strict=True))
+
+
+@pytest.fixture(scope="module")
+def rlds_dir(written):
+    return written["main"]
 
 
 @pytest.fixture(scope="module")
@@ -116,19 +197,6 @@ def test_actions_tasks_and_lengths_match_what_was_written(source, rlds_trajs):
     assert table.actions.dtype == np.float64
 
 
-def test_position_ids_are_tfds_reading_order_and_tfds_id(source, rlds_dir):
-    builder = tfds.builder_from_directory(str(rlds_dir))
-    ds = builder.as_dataset(
-        split="train", shuffle_files=False, read_config=tfds.ReadConfig(add_tfds_id=True)
-    )
-    ids = source.tfds_ids()
-    actions = source.read_actions().split()
-    for position, ep in enumerate(tfds.as_numpy(ds)):
-        assert ids[ep["tfds_id"].decode()] == position
-        theirs = np.stack([step["action"] for step in ep["steps"]])
-        np.testing.assert_array_equal(actions[position], theirs)
-
-
 def test_episode_identity_and_fingerprint_are_stable_across_opens(source, rlds_dir):
     again = open_source(rlds_dir)
     np.testing.assert_array_equal(again.episode_ids(), source.episode_ids())
@@ -148,11 +216,8 @@ def test_episode_key_gives_metadata_ids(source, rlds_trajs, rlds_dir):
         open_source(rlds_dir, episode_key="steps/reward")
 
 
-def test_fingerprint_sees_one_changed_action(tmp_path, rlds_trajs, source):
-    changed = [dict(t) for t in rlds_trajs]
-    changed[3] = {**changed[3], "actions": np.array(changed[3]["actions"], copy=True)}
-    changed[3]["actions"][10, 2] += 0.5
-    other = open_source(write(tmp_path, changed))
+def test_fingerprint_sees_one_changed_action(written, source):
+    other = open_source(written["changed"])
     a, b = source.fingerprint_details(), other.fingerprint_details()
     assert a["lengths_sha"] == b["lengths_sha"] and a["actions_sha"] != b["actions_sha"]
 
@@ -186,11 +251,9 @@ def test_nested_and_concatenated_keys_and_gripper_override(rlds_dir, source):
 
 
 @pytest.mark.parametrize("encoding", ["zlib", "bytes"])
-def test_actions_stored_as_encoded_bytes(tmp_path, rlds_trajs, encoding):
-    trajs = [{k: v for k, v in t.items() if k != "images"} for t in rlds_trajs[:3]]
-    root = write(tmp_path, trajs, num_shards=1, action_encoding=encoding)
-    src = open_source(root, episode_key="episode_metadata/episode_id")
-    for traj, want in zip(src.iter_trajectories(), trajs, strict=True):
+def test_actions_stored_as_encoded_bytes(written, rlds_trajs, encoding):
+    src = open_source(written[encoding], episode_key="episode_metadata/episode_id")
+    for traj, want in zip(src.iter_trajectories(), rlds_trajs[:3], strict=True):
         np.testing.assert_array_equal(traj.actions, np.asarray(want["actions"], np.float32))
 
 
@@ -203,7 +266,6 @@ def test_split_selection(rlds_dir):
 
 
 def test_frames_decode_png_exactly_and_jpeg_closely(source, rlds_trajs):
-    from frameskip.testing import render_top_down  # noqa: F401 - the JPEG camera's source
     from frameskip.visual.frames import open_frames
 
     mapping = by_input(source)
@@ -221,32 +283,11 @@ def test_frames_decode_png_exactly_and_jpeg_closely(source, rlds_trajs):
         assert np.abs(jpeg - want).mean() < 12
 
 
-def test_vac_through_the_cache_with_pixels_and_a_failure_record(tmp_path, rlds_trajs):
+def test_vac_through_the_cache_with_pixels_and_a_failure_record(tmp_path, written):
     from frameskip import Cache
     from frameskip.visual.pipeline import VACSettings
 
-    trajs = [dict(t) for t in rlds_trajs[:4]]
-    broken = dict(trajs[2]["images"])
-    n = len(trajs[2]["actions"])
-    ok = trajs[0]["images"]["wrist_image"]
-    import io
-
-    from PIL import Image
-
-    def png(frame):
-        buf = io.BytesIO()
-        Image.fromarray(frame).save(buf, format="PNG")
-        return buf.getvalue()
-
-    broken["wrist_image"] = [png(ok[0]) for _ in range(n)]
-    broken["wrist_image"][0] = b"not an image at all"
-    trajs[2] = {**trajs[2], "images": {"wrist_image": broken["wrist_image"]}}
-    for k in (0, 1, 3):
-        trajs[k] = {
-            **trajs[k],
-            "images": {"wrist_image": [png(f) for f in trajs[k]["images"]["wrist_image"]]},
-        }
-    root = write(tmp_path / "ds", trajs, image_formats={"wrist_image": "png"})
+    root = written["vac"]
     src = open_source(root, episode_key="episode_metadata/episode_id")
     cache = Cache.build(src, vac=VACSettings(spec="pixels", decode_workers=2), out=tmp_path / "c")
     failures = cache.failures
@@ -347,13 +388,8 @@ def test_truncated_and_missing_shards_name_the_file(rlds_dir, tmp_path):
         open_source(cut)
 
 
-def test_nan_action_names_the_episode_and_step(tmp_path, rlds_trajs):
-    trajs = [{k: v for k, v in t.items() if k != "images"} for t in rlds_trajs[:3]]
-    trajs[1] = {**trajs[1], "actions": np.array(trajs[1]["actions"], copy=True)}
-    trajs[1]["actions"][17, 4] = np.nan
-    src = open_source(
-        write(tmp_path, trajs, num_shards=2), episode_key="episode_metadata/episode_id"
-    )
+def test_nan_action_names_the_episode_and_step(written):
+    src = open_source(written["nan"], episode_key="episode_metadata/episode_id")
     with pytest.raises(
         SourceError,
         match=r"episode 1 \(frameskip_rlds-train\.tfrecord-0000\d-of-00002, record \d\): "
@@ -363,34 +399,32 @@ def test_nan_action_names_the_episode_and_step(tmp_path, rlds_trajs):
 
 
 @pytest.mark.parametrize(
-    ("flag", "values", "message"),
+    ("flag", "message"),
     [
-        ("is_first", lambda n: np.arange(n) == 3, "is_first is not set on step 0"),
-        (
-            "is_last",
-            lambda n: (np.arange(n) == n - 1) | (np.arange(n) == 5),
-            "is_last is set on step 5",
-        ),
-        ("is_terminal", lambda n: np.arange(n) == 2, "is_terminal is set on step 2 before"),
+        ("is_first", "is_first is not set on step 0"),
+        ("is_last", "is_last is set on step 5"),
+        ("is_terminal", "is_terminal is set on step 2 before"),
     ],
 )
-def test_step_flags_are_checked(tmp_path, rlds_trajs, flag, values, message):
-    trajs = [{k: v for k, v in t.items() if k != "images"} for t in rlds_trajs[:2]]
-    trajs[0] = {**trajs[0], flag: values(len(trajs[0]["actions"]))}
-    src = open_source(
-        write(tmp_path, trajs, num_shards=1), episode_key="episode_metadata/episode_id"
-    )
+def test_step_flags_are_checked(written, flag, message):
+    src = open_source(written[f"flag-{flag}"], episode_key="episode_metadata/episode_id")
     with pytest.raises(SourceError, match=rf"episode 0 \(.*\): {message}"):
         src.read_actions()
 
 
-def test_truncated_episode_is_not_terminal(tmp_path, rlds_trajs):
-    trajs = [{k: v for k, v in t.items() if k != "images"} for t in rlds_trajs[:2]]
-    trajs[1] = {**trajs[1], "is_terminal": np.zeros(len(trajs[1]["actions"]), dtype=bool)}
-    src = open_source(
-        write(tmp_path, trajs, num_shards=1), episode_key="episode_metadata/episode_id"
-    )
+def test_truncated_episode_is_not_terminal(written):
+    src = open_source(written["not-terminal"], episode_key="episode_metadata/episode_id")
     assert src.is_terminal(0) and not src.is_terminal(1)
+
+
+def test_the_reader_loads_no_tensorflow(rlds_dir):
+    code = (
+        "import sys; from frameskip.sources import open_source;"
+        f"open_source({str(rlds_dir)!r}).read_actions();"
+        "print('tensorflow' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
 
 
 def test_not_a_builder_dir(tmp_path, rlds_dir):

@@ -2,19 +2,17 @@
 
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
-tf = pytest.importorskip("tensorflow")
-pytest.importorskip("tensorflow_datasets")
-
-from frameskip import Cache  # noqa: E402
-from frameskip.sources import open_source  # noqa: E402
-from frameskip.training.schedule import RatioSchedule  # noqa: E402
-from frameskip.training.tfdata import (  # noqa: E402
+from frameskip import Cache
+from frameskip.sources import open_source
+from frameskip.training.schedule import RatioSchedule
+from frameskip.training.tfdata import (
     FRAMESKIP_KEY,
     TrajectoryRemap,
     frameskip_batches,
@@ -22,6 +20,28 @@ from frameskip.training.tfdata import (  # noqa: E402
     remapped_timesteps,
     schedule_choices,
 )
+
+# TensorFlow is imported when a test first uses it, not when the suite is collected:
+# loaded into a process, it breaks MuJoCo's EGL rendering that other test modules use.
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("tensorflow") is None
+    or importlib.util.find_spec("tensorflow_datasets") is None,
+    reason="needs the 'rlds' extra",
+)
+
+
+class _LazyTensorFlow:
+    """``tf.X`` imports TensorFlow on first use (collection's attribute probes do not)."""
+
+    def __getattr__(self, name):
+        if name.startswith("_") or name.startswith("pytest"):
+            raise AttributeError(name)
+        import tensorflow
+
+        return getattr(tensorflow, name)
+
+
+tf = _LazyTensorFlow()
 
 CHUNK = 4
 SIZE = 8
@@ -232,6 +252,23 @@ def test_import_frameskip_pulls_in_no_tensorflow():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_position_ids_are_tfds_reading_order_and_tfds_id(rlds):
+    """The source's default ids are TFDS's reading order, and tfds_id names them."""
+    import tensorflow_datasets as tfds
+
+    source, _ = rlds
+    builder = tfds.builder_from_directory(str(source.root))
+    ds = builder.as_dataset(
+        split="train", shuffle_files=False, read_config=tfds.ReadConfig(add_tfds_id=True)
+    )
+    ids = source.tfds_ids()
+    actions = source.read_actions().split()
+    for position, ep in enumerate(tfds.as_numpy(ds)):
+        assert ids[ep["tfds_id"].decode()] == position
+        theirs = np.stack([step["action"] for step in ep["steps"]])
+        np.testing.assert_array_equal(actions[position], theirs)
 
 
 def test_episode_ids_survive_shuffled_files(rlds):
