@@ -1,5 +1,6 @@
 """The examples run end to end (CPU, a few steps) and show the loss going down."""
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -35,9 +36,14 @@ def test_train_lerobot(tmp_path):
     assert "ratio 0.2" in result.stdout and "fixed-batch loss (eval mode)" in result.stdout
 
 
+@pytest.mark.skipif(
+    importlib.util.find_spec("tensorflow") is None
+    or importlib.util.find_spec("tensorflow_datasets") is None,
+    reason="needs the 'rlds' extra",
+)
 def test_train_rlds(tmp_path):
-    pytest.importorskip("tensorflow")
-    pytest.importorskip("tensorflow_datasets")
+    # find_spec, not importorskip: TensorFlow must not load into this process (it cannot
+    # share one with the MuJoCo EGL context other tests create); the example runs apart.
     result = run("train_rlds.py", "--steps", "120", "--warmup", "30", tmp_path=tmp_path)
     assert result.returncode == 0, result.stdout + result.stderr[-3000:]
     assert "ratio 0.2" in result.stdout and "ratio 1.0" in result.stdout

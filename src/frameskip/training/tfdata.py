@@ -143,9 +143,10 @@ class TrajectoryRemap:
     def indices(self, episode):
         """``(T,)`` int64 remapped timesteps of ``episode`` (a scalar int64 tensor)."""
         tf = self._tf
-        row = self._table.lookup(tf.cast(episode, tf.int64))
-        check = tf.debugging.assert_non_negative(
-            row, message=f"FrameSkip: episode not in the cache {self.cache.path}"
+        episode = tf.cast(episode, tf.int64)
+        row = self._table.lookup(episode)
+        check = tf.debugging.Assert(
+            row >= 0, [f"FrameSkip: episode not in the cache {self.cache.path}:", episode]
         )
         with tf.control_dependencies([check]):
             return self._flat[self._splits[row] : self._splits[row + 1]]
@@ -162,15 +163,13 @@ class TrajectoryRemap:
             x = tf.convert_to_tensor(x)
             if x.shape.rank == 0:
                 return x
-            check = tf.debugging.assert_equal(
-                tf.shape(x, out_type=tf.int64)[0],
-                length,
-                message=(
-                    f"FrameSkip: {'/'.join(map(str, path))} has a different number of steps "
-                    f"than the episode in the cache {self.cache.path} (a cache of another "
-                    "dataset?)"
-                ),
+            steps = tf.shape(x, out_type=tf.int64)[0]
+            message = (
+                f"FrameSkip: {'/'.join(map(str, path))} has a different number of steps than "
+                f"the episode in the cache {self.cache.path} (a cache of another dataset?); "
+                "episode, steps, cached length:"
             )
+            check = tf.debugging.Assert(tf.equal(steps, length), [message, episode, steps, length])
             with tf.control_dependencies([check]):
                 return tf.gather(x, index)
 
