@@ -5,6 +5,8 @@ except the ``frameskip demo`` command.
 * :mod:`frameskip.testing.trajectories` — numpy-only synthetic pick-and-place trajectories.
 * :mod:`frameskip.testing.datasets` — LeRobot v3.0 / v2.1 and robomimic HDF5 writers, and a
   LeRobot dataset with a camera made by the real ``lerobot`` package.
+* :mod:`frameskip.testing.rlds` — an RLDS dataset written by the real TFDS writer (import it
+  from there: it needs the ``rlds`` extra).
 """
 
 from frameskip.testing.datasets import (
