@@ -154,6 +154,40 @@ class _Scan:
     states: dict[str, list[np.ndarray]]
 
 
+def _open_builder(root: Path):
+    """The TFDS builder of a builder directory; SourceError naming what is wrong."""
+    tfds = _tfds()
+    if not root.exists():
+        raise DatasetNotFoundError(f"RLDS dataset {root} does not exist")
+    if not is_rlds_dir(root):
+        raise SourceError(
+            f"{root}: not a TFDS builder directory (expected dataset_info.json and "
+            "features.json beside the tfrecord shards)"
+        )
+    try:
+        builder = tfds.builder_from_directory(str(root))
+        builder.info.features  # noqa: B018 - parses features.json
+    except Exception as exc:  # noqa: BLE001 - TFDS raises many types for bad metadata
+        raise SourceError(f"{root}: cannot read dataset_info.json / features.json ({exc})") from exc
+    file_format = str(getattr(builder.info.file_format, "value", "tfrecord"))
+    if file_format != "tfrecord":
+        raise SourceError(f"{root}: file format {file_format!r}; only tfrecord is read")
+    return builder
+
+
+def _choose_split(root: Path, splits: dict, split: str | None) -> str:
+    """``split``, else ``train``, else the only split; SourceKeyError naming the splits."""
+    if not splits:
+        raise SourceError(f"{root}: dataset_info.json declares no split")
+    if split is None:
+        split = "train" if "train" in splits or len(splits) != 1 else next(iter(splits))
+    if split not in splits:
+        raise SourceKeyError(
+            f"{root}: no split {split!r}; the dataset has {', '.join(sorted(splits))}"
+        )
+    return split
+
+
 class RLDSSource(TrajectorySource):
     """Episodes of one split of an RLDS / TFDS builder directory."""
 
@@ -169,34 +203,11 @@ class RLDSSource(TrajectorySource):
         split: str | None = None,
         episode_key: str | None = None,
     ) -> None:
-        tfds = _tfds()
         self.root = Path(root)
-        if not self.root.exists():
-            raise DatasetNotFoundError(f"RLDS dataset {self.root} does not exist")
-        if not is_rlds_dir(self.root):
-            raise SourceError(
-                f"{self.root}: not a TFDS builder directory (expected dataset_info.json and "
-                "features.json beside the tfrecord shards)"
-            )
-        try:
-            self.builder = tfds.builder_from_directory(str(self.root))
-            self.features = self.builder.info.features
-        except Exception as exc:  # noqa: BLE001 - TFDS raises many types for bad metadata
-            raise SourceError(
-                f"{self.root}: cannot read dataset_info.json / features.json ({exc})"
-            ) from exc
-        file_format = str(getattr(self.builder.info.file_format, "value", "tfrecord"))
-        if file_format != "tfrecord":
-            raise SourceError(f"{self.root}: file format {file_format!r}; only tfrecord is read")
+        self.builder = _open_builder(self.root)
+        self.features = self.builder.info.features
         splits = dict(self.builder.info.splits)
-        if not splits:
-            raise SourceError(f"{self.root}: dataset_info.json declares no split")
-        if split is None:
-            split = "train" if "train" in splits or len(splits) != 1 else next(iter(splits))
-        if split not in splits:
-            raise SourceKeyError(
-                f"{self.root}: no split {split!r}; the dataset has {', '.join(sorted(splits))}"
-            )
+        split = _choose_split(self.root, splits, split)
         self.split = split
         info = splits[split]
         self.shards = tuple(Path(p) for p in info.filepaths)
@@ -363,7 +374,12 @@ class RLDSSource(TrajectorySource):
         task = [_TASK_KEY] if _TASK_KEY in self._leaves else []
         ep_key = [self.episode_key] if self.episode_key else []
         read = list(dict.fromkeys([*keys, *flags, *task, *ep_key]))
-        ids, lengths, shard, offset, terminal, tasks = [], [], [], [], [], []
+        ids: list[int] = []
+        lengths: list[int] = []
+        shard: list[int] = []
+        offset: list[int] = []
+        terminal: list[bool] = []
+        tasks: list[str | None] = []
         actions: list[np.ndarray] = []
         states: dict[str, list[np.ndarray]] = {k: [] for k in self.state_keys}
         for s, pos, off, parsed in self._records(read):

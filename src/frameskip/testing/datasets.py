@@ -287,7 +287,7 @@ def make_lerobot_demo_dataset(
             raise FileExistsError(f"{root} already exists; choose a new dataset directory")
     t0 = time.perf_counter()
     episodes = make_pick_place_trajectories(n_episodes, seed, fps)
-    features = {
+    features: dict[str, dict[str, Any]] = {
         "observation.state": {"dtype": "float32", "shape": (7,), "names": list(STATE_NAMES)},
         "action": {"dtype": "float32", "shape": (7,), "names": list(ACTION_NAMES)},
         CAMERA_KEY: {

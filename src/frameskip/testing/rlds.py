@@ -70,7 +70,39 @@ def write_rlds_dataset(
     ids = list(range(len(trajectories))) if episode_ids is None else list(episode_ids)
     if len(ids) != len(trajectories):
         raise ValueError("episode_ids must give one id per trajectory")
-    first = trajectories[0]
+    features, images, state_dim = _feature_spec(trajectories[0], image_formats, action_encoding)
+
+    def episodes():
+        yield from _examples(trajectories, ids, images, state_dim)
+
+    info_features = features
+
+    with tfds.core.registered.skip_registration():
+
+        class _Builder(tfds.core.GeneratorBasedBuilder):  # type: ignore[name-defined]
+            VERSION = tfds.core.Version(version)
+
+            def _info(self):
+                return tfds.core.DatasetInfo(builder=self, features=info_features)
+
+            def _split_generators(self, dl_manager):
+                return {split: self._generate_examples()}
+
+            def _generate_examples(self):
+                yield from episodes()
+
+        _Builder.name = name
+    builder = _Builder(data_dir=str(root))
+    builder.download_and_prepare(
+        download_config=tfds.download.DownloadConfig(num_shards=num_shards)
+    )
+    return Path(builder.data_dir)
+
+
+def _feature_spec(first: Mapping[str, Any], image_formats, action_encoding: str):
+    """The RLDS feature spec for trajectories shaped like ``first``; (features, camera
+    shapes, state width or None)."""
+    tfds = _tfds()
     action_dim = int(np.asarray(first["actions"]).reshape(len(first["actions"]), -1).shape[1])
     state_dim = None
     if first.get("state") is not None:
@@ -105,69 +137,49 @@ def write_rlds_dataset(
         }
     )
 
-    def episodes():
-        for i, traj in enumerate(trajectories):
-            actions = np.asarray(traj["actions"], dtype=np.float32).reshape(
-                len(traj["actions"]), -1
-            )
-            n = actions.shape[0]
-            state = traj.get("state")
-            cams = traj.get("images") or {}
-            flags = {
-                "is_first": np.arange(n) == 0,
-                "is_last": np.arange(n) == n - 1,
-                "is_terminal": np.arange(n) == n - 1,
+    return features, images, state_dim
+
+
+def _examples(trajectories, ids, images, state_dim):
+    """(key, example) per trajectory, in the spec of :func:`_feature_spec`."""
+    for i, traj in enumerate(trajectories):
+        actions = np.asarray(traj["actions"], dtype=np.float32).reshape(len(traj["actions"]), -1)
+        n = actions.shape[0]
+        state = traj.get("state")
+        cams = traj.get("images") or {}
+        flags = {
+            "is_first": np.arange(n) == 0,
+            "is_last": np.arange(n) == n - 1,
+            "is_terminal": np.arange(n) == n - 1,
+        }
+        for flag in flags:
+            if traj.get(flag) is not None:
+                flags[flag] = np.asarray(traj[flag], dtype=bool)
+        steps = []
+        for t in range(n):
+            obs = {cam: _image(cams[cam][t]) for cam in images}
+            if state_dim is not None:
+                obs["state"] = np.asarray(state[t], dtype=np.float32).reshape(state_dim)
+            step = {
+                "action": actions[t],
+                "reward": float(t == n - 1),
+                "discount": 1.0,
+                **{flag: bool(values[t]) for flag, values in flags.items()},
+                "language_instruction": str(traj.get("task") or ""),
             }
-            for flag in flags:
-                if traj.get(flag) is not None:
-                    flags[flag] = np.asarray(traj[flag], dtype=bool)
-            steps = []
-            for t in range(n):
-                obs = {cam: _image(cams[cam][t]) for cam in images}
-                if state_dim is not None:
-                    obs["state"] = np.asarray(state[t], dtype=np.float32).reshape(state_dim)
-                step = {
-                    "action": actions[t],
-                    "reward": float(t == n - 1),
-                    "discount": 1.0,
-                    **{flag: bool(values[t]) for flag, values in flags.items()},
-                    "language_instruction": str(traj.get("task") or ""),
-                }
-                if observation:
-                    step["observation"] = obs
-                steps.append(step)
-            meta = {"episode_id": int(ids[i]), "file_path": f"episode_{i}"}
-            yield f"episode_{i}", {"steps": steps, "episode_metadata": meta}
-
-    info_features = features
-
-    with tfds.core.registered.skip_registration():
-
-        class _Builder(tfds.core.GeneratorBasedBuilder):
-            VERSION = tfds.core.Version(version)
-
-            def _info(self):
-                return tfds.core.DatasetInfo(builder=self, features=info_features)
-
-            def _split_generators(self, dl_manager):
-                return {split: self._generate_examples()}
-
-            def _generate_examples(self):
-                yield from episodes()
-
-        _Builder.name = name
-    builder = _Builder(data_dir=str(root))
-    builder.download_and_prepare(
-        download_config=tfds.download.DownloadConfig(num_shards=num_shards)
-    )
-    return Path(builder.data_dir)
+            if images or state_dim is not None:
+                step["observation"] = obs
+            steps.append(step)
+        meta = {"episode_id": int(ids[i]), "file_path": f"episode_{i}"}
+        yield f"episode_{i}", {"steps": steps, "episode_metadata": meta}
 
 
 def _image_shape(value: Any) -> tuple[int, int, int] | None:
     """(H, W, 3) of a camera's frames; None (unchecked) for pre-encoded bytes."""
     if len(value) and isinstance(value[0], bytes):
         return None
-    return tuple(int(s) for s in np.asarray(value).shape[1:])
+    h, w, c = (int(s) for s in np.asarray(value).shape[1:])
+    return h, w, c
 
 
 def _image(frame: Any) -> Any:

@@ -190,12 +190,12 @@ class RLDSFrames(FrameReader):
         self.source = source
         self.camera = camera
 
-    def read(self, episode: int, frames: Sequence[int]) -> np.ndarray:
+    def read(self, episode: int, frames: Sequence[int] | np.ndarray) -> np.ndarray:
         from PIL import Image
 
         from frameskip.sources.base import SourceError
 
-        frames = np.asarray(frames, dtype=np.int64)
+        steps = np.asarray(frames, dtype=np.int64)
         try:
             shard, _, offset = self.source.locate(episode)
             record = self.source.read_record(shard, offset, [self.camera])
@@ -207,7 +207,7 @@ class RLDSFrames(FrameReader):
             ) from None
         encoded = record[self.camera]
         out = []
-        for t in frames.tolist():
+        for t in steps.tolist():
             if not 0 <= t < len(encoded):
                 raise FrameError(
                     episode, f"{self.camera} has {len(encoded)} steps, asked for step {t}"
