@@ -31,7 +31,8 @@ what the workers call: the wrapper at r = 1.0 against a plain loader over the sa
 indices, and the wrapper at r = 0.2 against a plain loader over the frames it loads (the
 remapped indices, batch by batch), both without metadata (the default), and once more at
 r = 0.2 with the one-tensor metadata on. Target: >= 0.98 of the plain loader for both
-datasets, at both ratios.
+datasets, at both ratios. Beside items/s it gives the ratio of items per CPU-second (this
+process and its workers, all threads), which other processes' load disturbs far less.
 
 Finally the cost of ``remap_index`` alone (scalar, and vectorised over 1M indices) and of
 the wrapper's ``__getitem__`` around a base that does nothing, also on in-memory caches of
@@ -169,15 +170,37 @@ def loader_items_per_second(loader) -> float:
     return n / (time.perf_counter() - start)
 
 
-def interleaved_rounds(loaders: dict, repeats: int, seed: int) -> dict[str, list[float]]:
-    """items/s of one epoch of every loader per round, in a random order per round."""
+def cpu_seconds(loader) -> float:
+    """CPU time (user + system, all threads) used so far by this process and the loader's
+    workers; it depends far less than wall time on what other processes run."""
+    ticks = os.sysconf("SC_CLK_TCK")
+    total = sum(os.times()[:2])
+    for worker in getattr(getattr(loader, "_iterator", None), "_workers", []):
+        with open(f"/proc/{worker.pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / ticks
+    return total
+
+
+def interleaved_rounds(loaders: dict, repeats: int, seed: int) -> tuple[dict, dict]:
+    """items/s and items per CPU-second of one epoch of every loader per round, in a random
+    order per round."""
     rng = np.random.default_rng(seed)
     names = list(loaders)
     results: dict[str, list[float]] = {name: [] for name in names}
+    per_cpu: dict[str, list[float]] = {name: [] for name in names}
     for _ in range(repeats):
         for p in rng.permutation(len(names)):
-            results[names[p]].append(loader_items_per_second(loaders[names[p]]))
-    return results
+            loader = loaders[names[p]]
+            cpu = cpu_seconds(loader)
+            results[names[p]].append(loader_items_per_second(loader))
+            items = loader_epoch_items(loader)
+            per_cpu[names[p]].append(items / max(cpu_seconds(loader) - cpu, 1e-9))
+    return results, per_cpu
+
+
+def loader_epoch_items(loader) -> int:
+    return sum(len(b) for b in loader.batch_sampler)
 
 
 def paired_ratio(a: list[float], b: list[float]) -> float:
@@ -292,13 +315,17 @@ def time_loader(name: str, base, ds, args) -> list[dict]:
     }
     for ld in loaders.values():  # start the workers, warm them up
         loader_items_per_second(ld)
-    res = interleaved_rounds(loaders, args.loader_repeats, args.seed)
+    res, cpu = interleaved_rounds(loaders, args.loader_repeats, args.seed)
     for ld in loaders.values():
         iterator = getattr(ld, "_iterator", None)
         if iterator is not None:
             iterator._shutdown_workers()
     ref, full, same = res[L_SAME], res[L_FULL], res[L_LOADED]
-    return [
+
+    def per_cpu(path: str, reference: str) -> str:
+        return f"per CPU-s {paired_ratio(cpu[path], cpu[reference]):.3f}x"
+
+    rows = [
         row(name, f"loader {L_SAME}", ref, 1.0),
         row(name, f"loader {L_FULL}", full, paired_ratio(full, ref), extra=extra_us(full, ref)),
         row(name, f"loader {L_LOADED}", same, paired_ratio(same, ref)),
@@ -314,6 +341,12 @@ def time_loader(name: str, base, ds, args) -> list[dict]:
             for path in (L_PRUNED, L_META)
         ),
     ]
+    rows[1]["note"] = per_cpu(L_FULL, L_SAME)
+    rows[1]["cpu"] = paired_ratio(cpu[L_FULL], cpu[L_SAME])
+    for r, path in zip(rows[3:], (L_PRUNED, L_META)):
+        r["note"] = per_cpu(path, L_LOADED) + " vs same frames"
+        r["cpu"] = paired_ratio(cpu[path], cpu[L_LOADED])
+    return rows
 
 
 def wrapper_costs(ds, args) -> dict[str, float]:
@@ -402,10 +435,10 @@ def verdicts(groups: Sequence[list[dict]]) -> list[str]:
                 text = f"{r['ratio']:.3f}x vs unwrapped, {r['own']:.3f}x vs same frames"
             elif r["path"] == f"loader {L_FULL}":
                 target, value, where = LOADER_TARGET, r["ratio"], "loader r=1.0"
-                text = f"{r['ratio']:.3f}x vs unwrapped, same frames"
+                text = f"{r['ratio']:.3f}x vs unwrapped, same frames; per CPU-s {r['cpu']:.3f}x"
             elif r["path"] == f"loader {L_PRUNED}":
                 target, value, where = LOADER_TARGET, r["own"], f"loader r={PRUNED}"
-                text = f"{r['own']:.3f}x vs unwrapped on the same frames"
+                text = f"{r['own']:.3f}x vs unwrapped on the same frames; per CPU-s {r['cpu']:.3f}x"
             else:
                 continue
             met = "met" if value >= target else "MISSED"

@@ -19,6 +19,9 @@ r = 0.2) and the 5:1 cycle after warmup (5 batches at 0.2, then 1 at 1.0, repeat
 loaders run in a fresh random order every round; samples/s is the median over rounds and a
 speed-up the median of the per-round paired ratios. Targets: >= 3x the lerobot loader over
 the pruned phase, >= 2.5x over the cycle; the store must hold <= ~1.3 r of the frames.
+Beside samples/s it prints samples per CPU-second (this process and its workers, all
+threads): on a machine shared with other jobs, wall time depends on how much CPU each
+loader manages to take, CPU time much less.
 
     python benchmarks/bench_framestore.py [--episodes 12] [--size 128] [--rounds 3]
 """
@@ -109,10 +112,29 @@ def loaders(root, cache, store_path, batches, schedule, offsets):
     }
 
 
-def samples_per_second(loader) -> float:
-    start = time.perf_counter()
+def cpu_seconds(loader) -> float:
+    """CPU time (user + system, all threads) used so far by this process and the loader's
+    workers: unlike wall time, it hardly depends on what other processes run."""
+    ticks = os.sysconf("SC_CLK_TCK")
+    total = sum(os.times()[:2])
+    iterator = getattr(loader, "_iterator", None)
+    for worker in getattr(iterator, "_workers", []):
+        with open(f"/proc/{worker.pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / ticks
+    return total
+
+
+def epoch(loader) -> tuple[float, float]:
+    """(samples/s, samples per CPU-second) of one epoch."""
+    cpu, start = cpu_seconds(loader), time.perf_counter()
     n = sum(len(batch["index"]) for batch in loader)
-    return n / (time.perf_counter() - start)
+    wall = time.perf_counter() - start
+    return n / wall, n / max(cpu_seconds(loader) - cpu, 1e-9)
+
+
+def samples_per_second(loader) -> float:
+    return epoch(loader)[0]
 
 
 def main() -> None:
@@ -153,11 +175,11 @@ def main() -> None:
             group = loaders(root, cache, report.path, batches, schedule, args.camera_offsets)
             for loader in group.values():  # start and warm the workers
                 samples_per_second(loader)
-            rates: dict[str, list[float]] = {k: [] for k in group}
+            rates: dict[str, list[tuple[float, float]]] = {k: [] for k in group}
             for _ in range(args.rounds):
                 for k in rng.permutation(len(group)):
                     key = list(group)[k]
-                    rates[key].append(samples_per_second(group[key]))
+                    rates[key].append(epoch(group[key]))
             results[phase] = rates
             for loader in group.values():
                 it = getattr(loader, "_iterator", None)
@@ -165,16 +187,21 @@ def main() -> None:
                     it._shutdown_workers()
 
     print()
-    print(f"{'phase':<26}{'loader':<17}{'samples/s':>10}{'spread':>8}   vs lerobot")
+    print(
+        f"{'phase':<26}{'loader':<17}{'samples/s':>10}{'spread':>8}   vs lerobot"
+        f"{'samples/CPU-s':>16}   vs lerobot"
+    )
     verdicts = []
     for phase, rates in results.items():
         ref = rates["lerobot"]
-        for key, values in rates.items():
-            ratio = statistics.median(v / r for v, r in zip(values, ref))
+        for key, pairs in rates.items():
+            values, per_cpu = [p[0] for p in pairs], [p[1] for p in pairs]
+            ratio = statistics.median(v[0] / r[0] for v, r in zip(pairs, ref))
+            cpu_ratio = statistics.median(v[1] / r[1] for v, r in zip(pairs, ref))
             spread = (max(values) - min(values)) / statistics.median(values)
             print(
                 f"{phase:<26}{key:<17}{statistics.median(values):>10.0f}{spread:>7.0%}"
-                f"   {ratio:.2f}x"
+                f"   {ratio:>9.2f}x{statistics.median(per_cpu):>16.0f}   {cpu_ratio:>9.2f}x"
             )
             if key == "frameskip+store":
                 target = TARGET_PRUNED if phase.startswith("pruned") else TARGET_CYCLE

@@ -737,8 +737,8 @@ class StoreServer:
             if frames is None:
                 rest[key] = stamps
                 continue
-            if not self.return_uint8:  # as LeRobot's decoder converts
-                frames = (frames / 255.0).type(torch.float32)
+            if not self.return_uint8:  # LeRobot's (frames / 255.0) in float32, bit for bit
+                frames = frames.to(torch.float32).div_(255.0)
             found[key] = frames.squeeze(0)
         if rest:
             found.update(type(reader)._query_videos(reader, rest, ep_idx))  # noqa: SLF001
