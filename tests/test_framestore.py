@@ -130,6 +130,8 @@ def test_pruned_items_come_from_the_store_equal_to_the_base(two_cameras, store, 
     assert decoder.calls == 2 * 5  # full-frame batches decode as before (2 cameras)
     for i, item in zip(indices[:5], full):
         assert_same_item(item, base[i])
+    for i in (0, -1, len(base) // 2):  # plain indices are full-frame items
+        assert_same_item(ds[i], base[i])
     # uint8 output and image transforms are the base's too.
     flipped = open_base(root, delta_timestamps=DELTA, image_transforms=lambda x: x.flip(-1))
     ds = FrameSkipDataset(flipped, cache, frames=store)

@@ -31,6 +31,7 @@ with the differing entries.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
@@ -692,13 +693,21 @@ class StoreServer:
         self._decode = None
         self._rows: LeRobotRows | None = None
 
-    def items(self, positions: Sequence[int]) -> list:
-        """The base's items at ``positions``, their images from the store where it holds
-        them: through :class:`LeRobotRows` when the dataset's columns allow it (and
-        ``fast``), else through LeRobot's own ``__getitem__``."""
+    def items(self, positions: Sequence[int], *, pruned: bool = True) -> list:
+        """The base's items at ``positions``: through :class:`LeRobotRows` when the
+        dataset's columns allow it (and ``fast``), else LeRobot's own ``__getitem__``.
+        Images of a pruned batch come from the store where it holds them; a full-frame
+        batch (``pruned=False``) decodes every frame with LeRobot's decoder as before
+        (resized alike for a resized store)."""
         if self.fast and self._rows is None:
             self._rows = LeRobotRows.of(self.base)
         rows = self._rows or None
+        if not pruned and not self.resizes:
+            if not rows:
+                return [self.base[int(p)] for p in positions]
+            reader = _reader_of(self.base)
+            decode = functools.partial(type(reader)._query_videos, reader)  # noqa: SLF001
+            return [rows.item(int(p), decode) for p in positions]
         if rows:
             return [rows.item(int(p), self._query_videos) for p in positions]
         with self.serving():

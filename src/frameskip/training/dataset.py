@@ -146,7 +146,10 @@ class FrameSkipDataset(torch.utils.data.Dataset):
             log which frames were loaded.
         frames: a retained-frame store (:class:`frameskip.framestore.FrameStore` or its
             path, from ``frameskip materialize``) for a LeRobotDataset base: images of
-            pruned items come from it instead of the video decoder when it holds them.
+            pruned items come from it instead of the video decoder when it holds them,
+            and items are assembled from numpy copies of the dataset's columns
+            (:class:`frameskip.framestore.LeRobotRows`; full-frame items too, their frames
+            decoded by LeRobot as before).
 
     Indexing follows the base: an integer (also negative, numpy or 0-d torch integer), a
     slice (a list of items) or ``(index, ratio)``; a bad index raises the base's own error.
@@ -341,8 +344,8 @@ class FrameSkipDataset(torch.utils.data.Dataset):
             return self.__getitems__([(i, ratio) for i in positions]) if positions else []
         position = self._position(index)
         ratio = self.resolve_ratio(ratio)
-        if ratio == 1.0 and not self.metadata:
-            return self._load([position], ratio)[0]
+        if ratio == 1.0 and not self.metadata and self.store is None:
+            return self.base[position]
         remapped, start = self._remap_one(position, ratio)
         sample = self._load([remapped], ratio)[0]
         if not self.metadata:
@@ -390,8 +393,8 @@ class FrameSkipDataset(torch.utils.data.Dataset):
 
     def _load(self, positions: list[int], ratio: float) -> list:
         """The base's items at ``positions``; a pruned batch's images from the store."""
-        if self.store is not None and (ratio != 1.0 or self.store.resizes):
-            return self.store.items(positions)
+        if self.store is not None:
+            return self.store.items(positions, pruned=ratio != 1.0)
         return self._fetch(positions)
 
     def _fetch(self, positions: list[int]) -> list:
