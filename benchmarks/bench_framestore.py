@@ -70,7 +70,8 @@ def build(tmp: Path, args):
     videos = sum(f.stat().st_size for f in (root / "videos").rglob("*.mp4"))
     kept = sum(cache.retained(int(e), PRUNED).size for e in cache.episodes)
     print(
-        f"camera offsets {args.camera_offsets}; dataset: {args.episodes} episodes, "
+        f"camera offsets {args.camera_offsets}, {'uint8' if args.uint8 else 'float32'} frames; "
+        f"dataset: {args.episodes} episodes, "
         f"{cache.num_frames} frames, 2 AV1 cameras of "
         f"{args.size} px (made in {made:.0f} s); {kept} frames retained at r={PRUNED} "
         f"({kept / cache.num_frames:.1%})"
@@ -87,7 +88,7 @@ def build(tmp: Path, args):
     return root, cache, report, share
 
 
-def loaders(root, cache, store_path, batches, schedule, offsets):
+def loaders(root, cache, store_path, batches, schedule, offsets, uint8=False):
     """The three DataLoaders of one phase (same index batches)."""
     import torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -99,7 +100,7 @@ def loaders(root, cache, store_path, batches, schedule, offsets):
         delta = {"action": [k / fps for k in range(8)]}
         if offsets != [0]:
             delta.update({key: [d / fps for d in offsets] for key in (FRONT, WRIST)})
-        base = LeRobotDataset("bench/cams", root=root, delta_timestamps=delta)
+        base = LeRobotDataset("bench/cams", root=root, delta_timestamps=delta, return_uint8=uint8)
     plain = FrameSkipDataset(base, cache, verify=False)
     stored = FrameSkipDataset(base, cache, verify=False, frames=store_path)
     pairs = [[(i, float(schedule(n))) for i in b] for n, b in enumerate(batches)]
@@ -149,6 +150,11 @@ def main() -> None:
         default=[0],
         help="frames the cameras' delta_timestamps reach, e.g. -1,0 (default 0)",
     )
+    parser.add_argument(
+        "--uint8",
+        action="store_true",
+        help="open the dataset with return_uint8=True (uint8 frames, LeRobot's fast transport)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     load_start = os.getloadavg()[0]
@@ -172,7 +178,9 @@ def main() -> None:
         }
         results: dict[str, dict[str, list[float]]] = {}
         for phase, schedule in phases.items():
-            group = loaders(root, cache, report.path, batches, schedule, args.camera_offsets)
+            group = loaders(
+                root, cache, report.path, batches, schedule, args.camera_offsets, args.uint8
+            )
             for loader in group.values():  # start and warm the workers
                 samples_per_second(loader)
             rates: dict[str, list[tuple[float, float]]] = {k: [] for k in group}
