@@ -31,6 +31,7 @@ with the differing entries.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
@@ -104,7 +105,7 @@ def _retained_hash(cache, ratio: float) -> str:
 def _versions() -> dict[str, str | None]:
     from importlib.metadata import PackageNotFoundError, version
 
-    out = {}
+    out: dict[str, str | None] = {}
     for name in ("lerobot", "torchcodec", "av"):
         try:
             out[name] = version(name)
@@ -611,8 +612,8 @@ def _world() -> Iterator[tuple[int, int]]:
     if int(os.environ.get("WORLD_SIZE", "1")) <= 1:
         import sys
 
-        dist = sys.modules.get("torch.distributed")
-        if dist is None or not dist.is_available() or not dist.is_initialized():
+        running = sys.modules.get("torch.distributed")
+        if running is None or not running.is_available() or not running.is_initialized():
             yield 0, 1
             return
     import torch.distributed as dist
@@ -687,16 +688,24 @@ class StoreServer:
         self.return_uint8 = bool(getattr(reader, "_return_uint8", False))
         self.depth = set(getattr(base.meta, "depth_keys", []) or [])
         self.fast = fast
-        self._decode = None
-        self._rows: LeRobotRows | None = None
+        self._decode: _Decoder | None = None
+        self._rows: LeRobotRows | bool | None = None  # False: the columns do not allow it
 
-    def items(self, positions: Sequence[int]) -> list:
-        """The base's items at ``positions``, their images from the store where it holds
-        them: through :class:`LeRobotRows` when the dataset's columns allow it (and
-        ``fast``), else through LeRobot's own ``__getitem__``."""
+    def items(self, positions: Sequence[int], *, pruned: bool = True) -> list:
+        """The base's items at ``positions``: through :class:`LeRobotRows` when the
+        dataset's columns allow it (and ``fast``), else LeRobot's own ``__getitem__``.
+        Images of a pruned batch come from the store where it holds them; a full-frame
+        batch (``pruned=False``) decodes every frame with LeRobot's decoder as before
+        (resized alike for a resized store)."""
         if self.fast and self._rows is None:
             self._rows = LeRobotRows.of(self.base)
-        rows = self._rows or None
+        rows = self._rows if isinstance(self._rows, LeRobotRows) else None
+        if not pruned and not self.resizes:
+            if not rows:
+                return [self.base[int(p)] for p in positions]
+            reader = _reader_of(self.base)
+            decode = functools.partial(type(reader)._query_videos, reader)  # noqa: SLF001
+            return [rows.item(int(p), decode) for p in positions]
         if rows:
             return [rows.item(int(p), self._query_videos) for p in positions]
         with self.serving():
@@ -731,12 +740,13 @@ class StoreServer:
             if frames is None and self.resizes and key not in self.depth:
                 if self._decode is None:
                     self._decode = _Decoder(self.base)
+                assert self.store.size is not None  # ``resizes`` means a resized store
                 frames = resize(self._decode(ep_idx, key, stamps), self.store.size)
             if frames is None:
                 rest[key] = stamps
                 continue
-            if not self.return_uint8:  # as LeRobot's decoder converts
-                frames = (frames / 255.0).type(torch.float32)
+            if not self.return_uint8:  # LeRobot's (frames / 255.0) in float32, bit for bit
+                frames = frames.to(torch.float32).div_(255.0)
             found[key] = frames.squeeze(0)
         if rest:
             found.update(type(reader)._query_videos(reader, rest, ep_idx))  # noqa: SLF001
@@ -856,6 +866,7 @@ def _numeric(column) -> np.ndarray | None:
     kind = column.type
     if column.null_count:
         return None
+    dtype: type[np.generic]
     if pa.types.is_floating(kind):
         dtype = np.float32
     elif pa.types.is_integer(kind):
