@@ -5,16 +5,19 @@ SHELL := /bin/bash
 PYTHON ?= $(shell for p in python3.12 $$HOME/.pyenv/versions/3.12*/bin/python3.12 /usr/bin/python3.12 /usr/local/bin/python3.12; do $$p -c 'import sys' >/dev/null 2>&1 && { echo $$p; break; }; done)
 VENV := .venv
 BIN := $(VENV)/bin
-EXTRAS := data,lerobot,vac,report,bench,dev
+EXTRAS := data,lerobot,vac,report,dev
+# The Meta-World harness: its own package (metaworld, gymnasium), installed editable.
+HARNESS := benchmarks/metaworld
 STAMP := $(VENV)/.installed-$(EXTRAS)
 
 .PHONY: setup system-deps demo test lint format bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(HARNESS)/pyproject.toml
 	@test -n "$(PYTHON)" || { echo "error: Python 3.12 not found (set PYTHON=/path/to/python3.12)"; exit 1; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[$(EXTRAS)]'
+	$(BIN)/pip install --quiet -e $(HARNESS)
 	touch $@
 
 # System libraries: FFmpeg (torchcodec video decoding), EGL/Mesa (headless MuJoCo rendering

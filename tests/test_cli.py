@@ -116,3 +116,21 @@ def test_demo_records_metaworld_scores_and_reports(tmp_path, hf_offline):
     assert "2 successful demonstrations of pick-place-v3" in result.output
     assert "VAC: pixels" in result.output and "failures: 0" in result.output
     assert (out / "report" / "index.html").is_file()
+
+
+def test_bench_is_reachable_through_frameskip():
+    result = CliRunner().invoke(main, ["bench", "--help"])
+    assert result.exit_code == 0, result.output
+    assert "collect" in result.output and "run" in result.output and "table" in result.output
+    assert "bench" in CliRunner().invoke(main, ["--help"]).output
+
+
+def test_bench_without_the_harness_names_the_install_step(monkeypatch):
+    import sys
+
+    for name in [m for m in sys.modules if m.startswith("frameskip_metaworld")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "frameskip_metaworld", None)  # import fails
+    result = CliRunner().invoke(main, ["bench", "run", "--config", "smoke"])
+    assert result.exit_code == 1
+    assert "pip install -e benchmarks/metaworld" in result.output

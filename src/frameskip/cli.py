@@ -56,7 +56,44 @@ class _Group(click.Group):
             raise click.ClickException(str(err).strip("'\"")) from None
 
 
-@click.group(cls=_Group)
+HARNESS_INSTALL = "pip install -e benchmarks/metaworld"
+
+
+def _load_harness() -> click.Command:
+    """The Meta-World harness's ``bench`` group (a separate package, imported on use)."""
+    try:
+        from frameskip_metaworld.cli import bench
+    except ImportError as err:
+        reason = f"{err}"
+
+        @click.command(
+            "bench",
+            context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
+            add_help_option=False,
+        )
+        def bench() -> None:
+            """Meta-World reproduction harness (not installed)."""
+            raise click.ClickException(
+                "`frameskip bench` needs the Meta-World harness package: run "
+                f"`{HARNESS_INSTALL}` in the FrameSkip checkout ({reason})"
+            )
+
+    return bench
+
+
+class _Main(_Group):
+    """``frameskip``: the ``bench`` subcommand is resolved only when it is asked for."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted({*super().list_commands(ctx), "bench"})
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name == "bench" and name not in self.commands:
+            return _load_harness()
+        return super().get_command(ctx, name)
+
+
+@click.group(cls=_Main)
 @click.version_option(__version__, prog_name="frameskip")
 def main() -> None:
     """Score robot-demonstration frames and keep the informative ones."""
@@ -109,20 +146,22 @@ def demo(source, out, tasks, demos, vac_spec, seed, ratios, preset_name, config_
     from frameskip.cache import Cache
 
     if source == "metaworld":
-        import dataclasses
+        try:
+            from frameskip_metaworld.collect import make_metaworld_demo_dataset
+        except ImportError as err:
+            raise click.ClickException(
+                f"--source metaworld needs the Meta-World harness package: run "
+                f"`{HARNESS_INSTALL}` ({err}); or use --source pick-place / arrays"
+            ) from None
 
-        from frameskip.bench.collect import collect
-        from frameskip.bench.config import CollectSpec
-
-        spec = dataclasses.replace(
-            CollectSpec(),
-            tasks=tuple(t for t in tasks.split(",") if t),
-            demos_per_task=demos,
-            seed=seed,
-        )
         with console.status("recording Meta-World demonstrations (MuJoCo, scripted experts)"):
             with _quiet_native_output():
-                collection = collect(spec, out / "metaworld")
+                collection = make_metaworld_demo_dataset(
+                    out / "metaworld",
+                    tasks=[t for t in tasks.split(",") if t],
+                    demos_per_task=demos,
+                    seed=seed,
+                )
         root = collection.dataset
         console.print(
             f"dataset: {root} ({len(collection.episodes)} successful demonstrations of "
@@ -431,11 +470,10 @@ def annotate(dataset, fraction, seed, out, action_key, gripper_dims):
 
 
 def _register_optional_commands() -> None:
-    """The report commands and the benchmark harness (their heavy imports load lazily)."""
-    from frameskip.bench.cli import bench
+    """The report commands (their heavy imports load lazily)."""
     from frameskip.report.cli import COMMANDS
 
-    for command in (*COMMANDS, bench):
+    for command in COMMANDS:
         main.add_command(command)
 
 

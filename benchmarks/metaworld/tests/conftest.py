@@ -8,6 +8,20 @@ import pytest
 
 
 @pytest.fixture(scope="session", autouse=True)
+def hf_offline(tmp_path_factory):
+    """Keep every Hugging Face / LeRobot cache inside the test tmp dir, offline."""
+    base = tmp_path_factory.mktemp("hf")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("HF_HUB_OFFLINE", "1")
+    mp.setenv("HF_DATASETS_OFFLINE", "1")
+    mp.setenv("HF_HOME", str(base / "home"))
+    mp.setenv("HF_DATASETS_CACHE", str(base / "datasets"))
+    mp.setenv("HF_LEROBOT_HOME", str(base / "lerobot"))
+    yield base
+    mp.undo()
+
+
+@pytest.fixture(scope="session", autouse=True)
 def headless_gl():
     """Render offscreen (EGL) unless the environment chose a backend."""
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -20,8 +34,7 @@ def smoke_run(tmp_path_factory, hf_offline):
     pytest.importorskip("metaworld")
     pytest.importorskip("lerobot")
     from click.testing import CliRunner
-
-    from frameskip.bench.cli import bench
+    from frameskip_metaworld.cli import bench
 
     out = tmp_path_factory.mktemp("bench") / "smoke"
     result = CliRunner().invoke(bench, ["run", "--config", "smoke", "--out", str(out)])

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from frameskip_metaworld.collect import annotation_subset, stage_events, write_annotations
+from frameskip_metaworld.config import CollectSpec
 
 from frameskip.annotations import load_annotations
-from frameskip.bench.collect import annotation_subset, stage_events, write_annotations
-from frameskip.bench.config import CollectSpec
 
 
 def _signals(length=30, grasp_info_at=12, touch=(10, 25), close_at=9, success_at=20):
@@ -55,8 +55,8 @@ def test_annotation_file_from_info(tmp_path):
 
 def test_expert_rollout_records_clean_clipped_actions_and_pauses():
     pytest.importorskip("metaworld")
-    from frameskip.bench.collect import rollout_expert
-    from frameskip.bench.sim import make_env
+    from frameskip_metaworld.collect import rollout_expert
+    from frameskip_metaworld.sim import make_env
 
     env = make_env("pick-place-v3")
     spec = CollectSpec(tasks=("pick-place-v3",), noise=0.2, tail=6)

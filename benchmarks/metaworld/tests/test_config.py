@@ -1,6 +1,5 @@
 import pytest
-
-from frameskip.bench.config import FULL_FRAME, VARIANTS, BenchConfig, RunSpec, get_config
+from frameskip_metaworld.config import FULL_FRAME, VARIANTS, BenchConfig, RunSpec, get_config
 
 
 def test_default_plan_covers_the_tables_once():

@@ -5,13 +5,14 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from frameskip import Cache, preset  # noqa: E402
-from frameskip.bench.data import (  # noqa: E402
+from frameskip_metaworld.data import (  # noqa: E402
     ChunkDataset,
     DemoArrays,
     batched_frameskip_dataset,
     chunk_indices,
 )
+
+from frameskip import Cache, preset  # noqa: E402
 from frameskip.sources import MemorySource  # noqa: E402
 from frameskip.training import FrameSkipDataset  # noqa: E402
 

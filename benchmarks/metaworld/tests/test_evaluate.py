@@ -8,10 +8,10 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("metaworld")
 
-from frameskip.bench.config import EvalSpec  # noqa: E402
-from frameskip.bench.evaluate import EnvPool, evaluate_task  # noqa: E402
-from frameskip.bench.policy import FlowPolicy  # noqa: E402
-from frameskip.bench.sim import ACTION_DIM, STATE_DIM  # noqa: E402
+from frameskip_metaworld.config import EvalSpec  # noqa: E402
+from frameskip_metaworld.evaluate import EnvPool, evaluate_task  # noqa: E402
+from frameskip_metaworld.policy import FlowPolicy  # noqa: E402
+from frameskip_metaworld.sim import ACTION_DIM, STATE_DIM  # noqa: E402
 
 
 def test_same_seed_same_result_whatever_the_grouping():

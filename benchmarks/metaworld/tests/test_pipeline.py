@@ -4,8 +4,8 @@ import json
 
 import numpy as np
 import pytest
+from frameskip_metaworld.config import get_config
 
-from frameskip.bench.config import get_config
 from frameskip.training.schedule import RatioSchedule
 
 
@@ -34,7 +34,7 @@ def test_smoke_pipeline_end_to_end(smoke_run):
 
 
 def test_finished_runs_are_not_redone(smoke_run, monkeypatch):
-    from frameskip.bench import runner
+    from frameskip_metaworld import runner
 
     out, _ = smoke_run
     cfg = get_config("smoke")
@@ -52,8 +52,7 @@ def test_finished_runs_are_not_redone(smoke_run, monkeypatch):
 
 def test_table_command(smoke_run, tmp_path):
     from click.testing import CliRunner
-
-    from frameskip.bench.cli import bench
+    from frameskip_metaworld.cli import bench
 
     out, _ = smoke_run
     res = CliRunner().invoke(
@@ -67,14 +66,16 @@ def test_table_command(smoke_run, tmp_path):
 
 
 def test_cli_import_is_cheap():
+    import os
     import subprocess
     import sys
 
     code = (
-        "import sys, frameskip.bench.cli; "
+        "import sys, frameskip_metaworld.cli; "
         "print(any(m in sys.modules for m in ('torch', 'metaworld', 'lerobot')))"
     )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert res.stdout.strip() == "False", res.stderr
 
 
@@ -86,7 +87,7 @@ def test_configs_build(name):
 def test_events_can_be_rederived(smoke_run, tmp_path):
     import shutil
 
-    from frameskip.bench.collect import SIGNALS_FILE, Collection, refresh_events
+    from frameskip_metaworld.collect import SIGNALS_FILE, Collection, refresh_events
 
     out, _ = smoke_run
     before = Collection.load(out / "data").episodes

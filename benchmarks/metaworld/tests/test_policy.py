@@ -5,7 +5,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from frameskip.bench.policy import FlowPolicy  # noqa: E402
+from frameskip_metaworld.policy import FlowPolicy  # noqa: E402
 
 
 def test_sample_shapes_clip_and_determinism():

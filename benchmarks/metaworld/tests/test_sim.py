@@ -5,7 +5,7 @@ import pytest
 
 pytest.importorskip("metaworld")
 
-from frameskip.bench.sim import STATE_DIM, make_env, reset_variant  # noqa: E402
+from frameskip_metaworld.sim import STATE_DIM, make_env, reset_variant  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -4,9 +4,8 @@ import math
 
 import numpy as np
 import pytest
-
-from frameskip.bench.config import FULL_FRAME, BenchConfig, CollectSpec, EvalSpec, RunSpec
-from frameskip.bench.tables import (
+from frameskip_metaworld.config import FULL_FRAME, BenchConfig, CollectSpec, EvalSpec, RunSpec
+from frameskip_metaworld.tables import (
     bootstrap_delta,
     build_tables,
     retention_analysis,

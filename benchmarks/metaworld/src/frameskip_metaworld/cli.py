@@ -5,7 +5,6 @@
     frameskip bench collect --config default [--out bench-out/default]
     frameskip bench run     --config default [--workers 2]     # resumable
     frameskip bench table   --config default [--json-dir docs/results]
-    frameskip bench demo    [--root demo-data/metaworld]       # collect a small set + score it
 
 Heavy modules (metaworld, torch, lerobot) are imported inside the commands.
 """
@@ -20,9 +19,8 @@ from pathlib import Path
 import click
 from rich.console import Console
 
-from frameskip.bench.config import CONFIGS, VARIANTS, BenchConfig, get_config
-
-DEMO_TASKS = ("pick-place-v3", "assembly-v3")  # as frameskip.bench.collect.DEMO_TASKS
+from frameskip.fileio import write_json_atomic, write_text_atomic
+from frameskip_metaworld.config import CONFIGS, VARIANTS, BenchConfig, get_config
 
 console = Console()
 
@@ -147,7 +145,7 @@ def bench() -> None:
 def _collect_with_progress(spec, out: Path, force: bool = False):
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from frameskip.bench.collect import collect
+    from frameskip_metaworld.collect import collect
 
     total = spec.demos_per_task * len(spec.tasks)
     with Progress(
@@ -200,7 +198,7 @@ def _print_collection(collection) -> None:
 @click.option("--force", is_flag=True, help="Collect again even if a matching collection exists.")
 def collect_cmd(config_name, out, tasks, demos, noise, pause_rate, image_size, force):
     """Record scripted-expert demonstrations into a LeRobot v3.0 dataset (+ stage annotations)."""
-    from frameskip.bench.runner import DATA_DIR
+    from frameskip_metaworld.runner import DATA_DIR
 
     _quiet_logs()
     over = _collect_overrides(tasks, demos, noise, pause_rate, image_size)
@@ -255,7 +253,7 @@ def run_cmd(
         TimeRemainingColumn,
     )
 
-    from frameskip.bench.runner import DATA_DIR, plan, run_jobs, write_summary
+    from frameskip_metaworld.runner import DATA_DIR, plan, run_jobs, write_summary
 
     _quiet_logs()
     cfg = configure(
@@ -317,8 +315,8 @@ def run_cmd(
 def _print_tables(
     cfg: BenchConfig, root: Path, json_dir: Path | None, markdown: Path | None = None
 ):
-    from frameskip.bench.runner import expected_digests, load_records
-    from frameskip.bench.tables import analysis_for, build_tables, to_markdown
+    from frameskip_metaworld.runner import expected_digests, load_records
+    from frameskip_metaworld.tables import analysis_for, build_tables, to_markdown
 
     records = load_records(root)
     if not records:
@@ -333,12 +331,12 @@ def _print_tables(
     for name in ("table5", "table3", "warmup"):
         if tables.get(name):
             payload = {"meta": meta, "tasks": tables["tasks"], "tables": tables[name]}
-            (json_dir / f"{name}.json").write_text(json.dumps(payload, indent=1) + "\n")
+            write_json_atomic(json_dir / f"{name}.json", payload)
     if analysis:
         payload = {"meta": meta, **analysis}
-        (json_dir / "retention_analysis.json").write_text(json.dumps(payload, indent=1) + "\n")
+        write_json_atomic(json_dir / "retention_analysis.json", payload)
     if markdown:
-        markdown.write_text(text)
+        write_text_atomic(markdown, text)
     console.print(f"JSON tables in {json_dir}", style="dim")
 
 
@@ -393,7 +391,7 @@ def table_cmd(config_name, out, json_dir, markdown, seeds, budgets, sweep_budget
 
 def _config_from_dict(data: dict, fallback: BenchConfig) -> BenchConfig:
     """Rebuild a BenchConfig saved by ``run`` (tuples restored)."""
-    from frameskip.bench.config import CollectSpec, EvalSpec, TrainSpec
+    from frameskip_metaworld.config import CollectSpec, EvalSpec, TrainSpec
 
     def frozen(v):
         return tuple(frozen(x) for x in v) if isinstance(v, list) else v
@@ -416,81 +414,3 @@ def _config_from_dict(data: dict, fallback: BenchConfig) -> BenchConfig:
         )
     except (KeyError, TypeError, ValueError):
         return fallback
-
-
-# -- demo -----------------------------------------------------------------------------------------
-
-
-@bench.command("demo")
-@click.option(
-    "--root",
-    default="demo-data/metaworld",
-    show_default=True,
-    type=click.Path(file_okay=False),
-    help="Where the collected Meta-World set lives (collected once).",
-)
-@click.option("--tasks", default=",".join(DEMO_TASKS), show_default=True, help="Meta-World tasks.")
-@click.option("--demos", default=4, show_default=True, help="Demonstrations per task.")
-@click.option("--ratios", default="0.1,0.2,0.3,0.5,1.0", show_default=True)
-@click.option("--preset", "preset_name", default="full", show_default=True)
-@click.option("--vac", default="pixels", show_default=True, help="pixels | dinov2 | none.")
-def demo_cmd(root, tasks, demos, ratios, preset_name, vac):
-    """Collect a small real-simulator set (once), score it and report what is kept."""
-    from rich.table import Table
-
-    from frameskip.annotations import load_annotations
-    from frameskip.bench.config import CollectSpec
-    from frameskip.bench.runner import build_cache
-    from frameskip.bench.tables import retention_analysis, uniform_near_event
-    from frameskip.config import FrameSkipConfig, preset
-
-    _quiet_logs()
-    root = Path(root)
-    spec = CollectSpec(tasks=_names(tasks), demos_per_task=demos)
-    collection = _collect_with_progress(spec, root)
-    _print_collection(collection)
-    base = preset(preset_name)
-    data = {"preset": preset_name}
-    if base.importance.use_tpi:
-        data["importance"] = {"tpi_prior": "gmm"}
-    cfg = FrameSkipConfig.from_dict(data)
-    start = time.perf_counter()
-    with console.status("scoring"):
-        cache, info = build_cache(
-            collection.dataset,
-            cfg,
-            ratios=_floats(ratios),
-            out=root / "cache" / preset_name,
-            annotations=load_annotations(collection.annotations),
-            vac=None if vac in ("none", "off") else vac,
-        )
-    elapsed = time.perf_counter() - start
-    table = Table(title=f"{preset_name}: kept frames per ratio ({cache.num_frames} frames)")
-    for col in ("ratio", "kept", "achieved", "grasp ±2", "release ±2", "success ±2", "uniform"):
-        table.add_column(col, justify="right")
-    for ratio in cache.ratios:
-        stats = cache.manifest["achieved"][_rk(ratio)]
-        near = retention_analysis({"c": cache}, collection.episodes, ratio)["c"]["near_event"]
-        table.add_row(
-            f"{ratio:g}",
-            str(stats["kept_frames"]),
-            f"{stats['frame_weighted']:.3f}",
-            *(f"{near.get(e, float('nan')):.2f}" for e in ("grasp", "release", "success")),
-            f"{uniform_near_event(collection.episodes, ratio):.2f}",
-        )
-    console.print(table)
-    ep = collection.episodes[0]
-    kept = cache.retained(ep["episode_index"], 0.2) if 0.2 in cache.ratios else []
-    console.print(
-        f"episode 0 ({ep['task']}, {ep['length']} frames): events {ep['events']}; "
-        f"kept at r=0.2: {list(map(int, kept))}"
-    )
-    console.print(
-        f"VAC: {info.get('label') or 'uniform'}; scored in {elapsed:.1f}s; cache {cache.path}"
-    )
-
-
-def _rk(ratio: float) -> str:
-    from frameskip.cache import ratio_key
-
-    return ratio_key(ratio)

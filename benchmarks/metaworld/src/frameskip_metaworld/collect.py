@@ -46,8 +46,9 @@ from pathlib import Path
 
 import numpy as np
 
-from frameskip.bench.config import CollectSpec, digest
-from frameskip.bench.sim import (
+from frameskip.fileio import write_json_atomic
+from frameskip_metaworld.config import CollectSpec, digest
+from frameskip_metaworld.sim import (
     ACTION_NAMES,
     STATE_NAMES,
     close_env,
@@ -57,7 +58,7 @@ from frameskip.bench.sim import (
     reset_variant,
     task_text,
 )
-from frameskip.bench.sim import touching as sim_touching
+from frameskip_metaworld.sim import touching as sim_touching
 
 logger = logging.getLogger(__name__)
 
@@ -417,9 +418,7 @@ def collect(
         },
         "versions": _versions(),
     }
-    tmp = meta.with_suffix(".tmp")
-    tmp.write_text(json.dumps(info, indent=1) + "\n")
-    tmp.replace(meta)
+    write_json_atomic(meta, info)
     return Collection(out, info)
 
 
@@ -466,9 +465,7 @@ def refresh_events(root: str | Path) -> Collection:
     n = len(collection.episodes)
     logger.info("refreshed the events of %d episodes (%d changed)", n, len(changed))
     meta = root / COLLECTION_FILE
-    tmp = meta.with_suffix(".tmp")
-    tmp.write_text(json.dumps(collection.info, indent=1) + "\n")
-    tmp.replace(meta)
+    write_json_atomic(meta, collection.info)
     return collection
 
 

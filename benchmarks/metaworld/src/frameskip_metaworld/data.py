@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from frameskip.bench.sim import task_text
+from frameskip_metaworld.sim import task_text
 
 
 @dataclass(frozen=True)

@@ -23,8 +23,8 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from frameskip.bench.config import EvalSpec
-from frameskip.bench.sim import close_env, make_env, reset_variant
+from frameskip_metaworld.config import EvalSpec
+from frameskip_metaworld.sim import close_env, make_env, reset_variant
 
 logger = logging.getLogger(__name__)
 

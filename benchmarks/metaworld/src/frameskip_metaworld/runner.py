@@ -26,8 +26,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from frameskip.bench.collect import Collection, collect
-from frameskip.bench.config import FULL_FRAME, BenchConfig, RunSpec, digest
+from frameskip.fileio import write_json_atomic
+from frameskip_metaworld.collect import Collection, collect
+from frameskip_metaworld.config import FULL_FRAME, BenchConfig, RunSpec, digest
 
 logger = logging.getLogger(__name__)
 
@@ -164,10 +165,10 @@ def execute(job: Job) -> dict:
     import torch
 
     from frameskip import Cache
-    from frameskip.bench.data import ChunkDataset, load_arrays
-    from frameskip.bench.evaluate import EnvPool, evaluate
-    from frameskip.bench.train import train_policy
     from frameskip.cache import ratio_key
+    from frameskip_metaworld.data import ChunkDataset, load_arrays
+    from frameskip_metaworld.evaluate import EnvPool, evaluate
+    from frameskip_metaworld.train import train_policy
 
     cfg, spec = job.config, job.spec
     tasks = tuple(cfg.collect.tasks)
@@ -224,15 +225,8 @@ def execute(job: Job) -> dict:
         },
         "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    write_json(Path(job.path), record)
+    write_json_atomic(Path(job.path), record)
     return record
-
-
-def write_json(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=1) + "\n")
-    os.replace(tmp, path)
 
 
 def digest_of_run(spec: RunSpec, cfg: BenchConfig, fingerprint: str, cache) -> str:
@@ -298,7 +292,7 @@ def plan(
             annotations=annotations,
             vac=cfg.vac,
         )
-    from frameskip.bench.evaluate import task_horizons
+    from frameskip_metaworld.evaluate import task_horizons
 
     fingerprint = next(iter(built.values()))[0].fingerprint
     horizons = task_horizons(cfg.eval, collection.episodes)
@@ -422,7 +416,7 @@ def write_summary(
         except ValueError:
             history = []
     summary["history"] = history
-    write_json(previous, summary)
+    write_json_atomic(previous, summary)
     return summary
 
 

@@ -24,7 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from frameskip.bench.config import FULL_FRAME, BenchConfig, RunSpec
+from frameskip.config import PruningConfig
+from frameskip.prune import target_counts
+from frameskip_metaworld.config import FULL_FRAME, BenchConfig, RunSpec
 
 logger = logging.getLogger(__name__)
 
@@ -32,6 +34,7 @@ CONFIDENCE = 0.95
 BOOTSTRAP = 4000
 EVENT_WINDOW = 2
 PHASES = ("approach", "carry", "release")
+K_MIN = PruningConfig().k_min
 
 
 # -- statistics -----------------------------------------------------------------------------------
@@ -251,13 +254,16 @@ def retention_analysis(
     return out
 
 
-def uniform_near_event(episodes: Sequence[dict], ratio: float, window: int = EVENT_WINDOW) -> float:
+def uniform_near_event(
+    episodes: Sequence[dict], ratio: float, window: int = EVENT_WINDOW, k_min: int = K_MIN
+) -> float:
     """Expected share of events with a retained frame within ``window`` under a uniform
-    random choice of ``floor(ratio T)`` frames (hypergeometric, averaged over events)."""
+    random choice of K_r frames (the library's :func:`frameskip.prune.target_counts`;
+    hypergeometric, averaged over events)."""
     probs = []
     for ep in episodes:
         length = int(ep["length"])
-        k = min(length, max(5, int(math.floor(ratio * length + 1e-9))))
+        k = int(target_counts(np.array([length]), ratio, k_min)[0])
         for frame in ep["events"].values():
             lo, hi = max(0, int(frame) - window), min(length - 1, int(frame) + window)
             m = hi - lo + 1
@@ -388,8 +394,8 @@ def analysis_markdown(analysis: dict) -> list[str]:
 def analysis_for(cfg: BenchConfig, out: str | Path) -> dict | None:
     """:func:`retention_analysis` of the configuration's caches at the pruned ratio."""
     from frameskip import Cache
-    from frameskip.bench.collect import Collection
-    from frameskip.bench.runner import CACHES_DIR, DATA_DIR, cache_name
+    from frameskip_metaworld.collect import Collection
+    from frameskip_metaworld.runner import CACHES_DIR, DATA_DIR, cache_name
 
     out = Path(out)
     try:

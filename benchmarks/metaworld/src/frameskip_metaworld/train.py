@@ -19,8 +19,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from frameskip.bench.config import TrainSpec
-from frameskip.bench.data import ChunkDataset, DemoArrays, batched_frameskip_dataset, passthrough
+from frameskip_metaworld.config import TrainSpec
+from frameskip_metaworld.data import (
+    ChunkDataset,
+    DemoArrays,
+    batched_frameskip_dataset,
+    passthrough,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -60,10 +65,10 @@ class TrainLog:
 
 
 def build_policy(arrays: DemoArrays, spec: TrainSpec, seed: int):
-    """A freshly initialised :class:`~frameskip.bench.policy.FlowPolicy` (seeded)."""
+    """A freshly initialised :class:`~frameskip_metaworld.policy.FlowPolicy` (seeded)."""
     import torch
 
-    from frameskip.bench.policy import FlowPolicy
+    from frameskip_metaworld.policy import FlowPolicy
 
     torch.manual_seed(int(seed))
     return FlowPolicy(
