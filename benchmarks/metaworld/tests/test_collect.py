@@ -82,3 +82,74 @@ def test_closed_is_relative_to_the_initial_command():
     events, sources = stage_events(t >= 30, none, none, gripper)
     assert events == {"success": 30, "grasp": 12, "release": 31}
     assert sources["grasp"] == "command"
+
+
+def test_slow_segments_and_jitters_are_seeded_and_recorded_as_executed():
+    pytest.importorskip("metaworld")
+    from frameskip_metaworld.collect import rollout_expert
+    from frameskip_metaworld.sim import make_env
+
+    env = make_env("pick-place-v3")
+    spec = CollectSpec(
+        tasks=("pick-place-v3",),
+        slow_rate=6.0,
+        slow_len=(6, 6),
+        slow_speed=(0.3, 0.3),
+        jitter_rate=6.0,
+        jitter_len=(4, 4),
+        jitter_scale=0.25,
+        max_steps=400,
+    )
+    a = rollout_expert(env, "pick-place-v3", 1, spec, render=False)
+    b = rollout_expert(env, "pick-place-v3", 1, spec, render=False)
+    np.testing.assert_array_equal(a.actions, b.actions)
+    assert a.slow == b.slow and a.jitters == b.jitters
+    assert a.slow and a.jitters and spec.regime == "teleop-like"
+    for start, n, speed in a.slow:
+        assert n == 6 and speed == pytest.approx(0.3)
+        assert np.abs(a.actions[start : start + n, :3]).max() <= 0.3 + 1e-6
+    for start, n in a.jitters:
+        xyz = a.actions[start : start + n, :3]
+        np.testing.assert_allclose(np.linalg.norm(xyz, axis=1), 0.25, rtol=1e-5)
+        np.testing.assert_allclose(xyz[:2], -xyz[2:], rtol=1e-5)  # out and back
+        assert np.all(a.actions[start : start + n, 3] == a.actions[start - 1, 3])
+    # a spec without the new kinds draws nothing for them: pause-only attempts unchanged
+    paused = CollectSpec(tasks=("pick-place-v3",), pause_rate=3.0)
+    c = rollout_expert(env, "pick-place-v3", 0, paused, render=False)
+    assert not c.slow and not c.jitters and c.pauses
+
+
+def test_collection_without_video_and_in_parallel_workers(tmp_path, hf_offline):
+    pytest.importorskip("metaworld")
+    pytest.importorskip("lerobot")
+    import json
+
+    from frameskip_metaworld.collect import collect
+
+    spec = CollectSpec(tasks=("pick-place-v3", "bin-picking-v3"), demos_per_task=2, video=False)
+    one = collect(spec, tmp_path / "one", workers=1)
+    two = collect(spec, tmp_path / "two", workers=2)
+    info = json.loads((one.dataset / "meta" / "info.json").read_text())
+    assert not any(k.startswith("observation.images.") for k in info["features"])
+    assert one.info["video"] is False and one.info["seconds"]["simulate_and_render"] == 0.0
+    assert not (one.dataset / "videos").exists()
+    keys = ("task", "seed", "length", "events", "pauses")
+    assert [{k: e[k] for k in keys} for e in one.episodes] == [
+        {k: e[k] for k in keys} for e in two.episodes
+    ]
+    assert two.info["workers"] == 2
+
+
+def test_a_collection_using_evaluation_seeds_is_refused(tmp_path):
+    from frameskip_metaworld.collect import Collection
+    from frameskip_metaworld.config import BenchConfig, EvalSpec
+    from frameskip_metaworld.runner import check_seeds_disjoint
+
+    cfg = BenchConfig(eval=EvalSpec(seed=1000, episodes=10))
+    ok = Collection(tmp_path, {"episodes": [{"seed": 3}], "per_task": {"a": {"failed_seeds": [4]}}})
+    check_seeds_disjoint(ok, cfg)
+    bad = Collection(
+        tmp_path, {"episodes": [{"seed": 3}], "per_task": {"a": {"failed_seeds": [1004]}}}
+    )
+    with pytest.raises(ValueError, match=r"seeds \[1004\].*evaluation seeds \(1000\.\.1009\)"):
+        check_seeds_disjoint(bad, cfg)

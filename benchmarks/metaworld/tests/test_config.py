@@ -43,3 +43,132 @@ def test_validation():
     with pytest.raises(ValueError):
         get_config("huge")
     assert BenchConfig(warmup_fraction=0.25).warmup_steps(1000) == 250
+
+
+def test_variants_are_presets_with_overrides():
+    from frameskip_metaworld.config import parse_variant, variant_slug
+
+    assert parse_variant("full+gap8") == ("full", {"pruning": {"max_gap": 8}})
+    assert parse_variant("full+kmin10") == ("full", {"pruning": {"k_min": 10}})
+    assert parse_variant("avi+vac+tpi") == ("avi+vac+tpi", {})  # longest preset wins
+    assert parse_variant("avi+tpi+pruning.k_min=3+importance.alpha=0.5") == (
+        "avi+tpi",
+        {"pruning": {"k_min": 3}, "importance": {"alpha": 0.5}},
+    )
+    assert parse_variant(FULL_FRAME) == ("full", {})
+    with pytest.raises(ValueError, match="cannot read 'zzz'"):
+        parse_variant("full+zzz")
+    with pytest.raises(ValueError, match="must start with a preset"):
+        parse_variant("nope+gap8")
+    with pytest.raises(ValueError, match="max_gap"):
+        parse_variant("full+gap0")  # the library's own validation
+    with pytest.raises(ValueError):
+        parse_variant("full+pruning.no_such_key=1")
+    assert variant_slug("full+gap8") == "full_gap8"
+    assert RunSpec.make("full+gap8", 0.2, 10, 100, 1).run_id == "full_gap8-r0.2-w10-s100-seed1"
+
+
+def test_each_variant_gets_its_own_cache_and_scoring_config():
+    from frameskip_metaworld.runner import cache_name, frameskip_config
+
+    cfg = BenchConfig()
+    names = {v: cache_name(v, 3) for v in ("full", "full+gap8", "full+kmin10", "random")}
+    assert len(set(names.values())) == 4
+    assert names["random"] == "random-seed3" and cache_name("random+gap4", 3) == "random_gap4-seed3"
+    gap = frameskip_config("full+gap8", cfg)
+    assert gap.pruning.max_gap == 8 and gap.importance.tpi_prior == "gmm"
+    assert gap.hash() != frameskip_config("full", cfg).hash()
+    assert frameskip_config("random+gap4", cfg, seed=5).pruning.seed == 5
+
+
+def test_demonstration_and_evaluation_seeds_must_not_overlap():
+    from frameskip_metaworld.config import CollectSpec, EvalSpec
+
+    with pytest.raises(ValueError, match="overlap the demonstration seeds"):
+        BenchConfig(collect=CollectSpec(demos_per_task=200))  # attempts reach seed 1000
+    with pytest.raises(ValueError, match="overlap"):
+        BenchConfig(eval=EvalSpec(seed=50))
+    BenchConfig(collect=CollectSpec(demos_per_task=200), eval=EvalSpec(seed=5000))
+    for name in ("rich", "limited", "image"):
+        cfg = get_config(name)
+        assert cfg.eval.seed >= cfg.collect.seed_range.stop
+
+
+def test_checkpoints_and_video_need():
+    cfg = get_config("rich")
+    assert cfg.checkpoint_steps(1500) == (500, 1000, 1500)
+    assert BenchConfig(checkpoints=1).checkpoint_steps(1000) == (1000,)
+    assert not cfg.needs_video() and cfg.collect_spec().video is False
+    assert get_config("smoke").needs_video()  # avi+vac from pixels
+    assert get_config("image").needs_video() and get_config("image").collect_spec().video
+    assert not get_config("smoke").replace(vac=None).needs_video()
+    with pytest.raises(ValueError, match="image policy needs the video"):
+        from frameskip_metaworld.config import TrainSpec
+
+        BenchConfig(
+            collect=get_config("smoke").collect.__class__(video=False),
+            train=TrainSpec(policy="image"),
+        )
+
+
+def test_study_configs_are_the_issue_regimes():
+    rich, limited = get_config("rich"), get_config("limited")
+    assert len(rich.collect.tasks) == 4 and rich.collect.demos_per_task >= 200
+    assert rich.collect.regime == "teleop-like" and rich.collect.slow_rate > 0
+    assert len(rich.seeds) >= 8 and rich.workers == 1
+    assert set(rich.variants) >= {FULL_FRAME, "random", "avi+tpi", "full", "full+gap8"}
+    assert rich.train.lr_schedule == "constant" and rich.checkpoints >= 3
+    # D2 differs from D1 only in the number of demonstrations
+    assert limited.collect.demos_per_task == 6
+    assert limited.replace(name="rich", collect=rich.collect) == rich
+
+
+def test_command_line_knobs_reach_the_configuration():
+    from frameskip_metaworld.cli import configure
+
+    cfg = configure(
+        "smoke",
+        warmup_fraction=0.3,
+        pruned_ratio=0.3,
+        pruned_batches=3,
+        full_batches=2,
+        batch_size=32,
+        lr=5e-4,
+        lr_schedule="constant",
+        lr_warmup=10,
+        checkpoints=3,
+        pause_len=(2, 4),
+        slow_rate=1.0,
+        slow_speed=(0.2, 0.4),
+        jitter_rate=0.5,
+        variants=("full-frame", "full+gap8"),
+        collect_workers=2,
+        horizon=77,
+        eval_seed=5000,
+        vac="none",
+    )
+    assert (cfg.warmup_fraction, cfg.pruned_ratio) == (0.3, 0.3)
+    assert (cfg.pruned_batches, cfg.full_batches, cfg.checkpoints) == (3, 2, 3)
+    assert (cfg.train.batch_size, cfg.train.lr, cfg.train.lr_schedule) == (32, 5e-4, "constant")
+    assert cfg.train.lr_warmup == 10 and cfg.collect_workers == 2
+    assert cfg.collect.pause_len == (2, 4) and cfg.collect.slow_speed == (0.2, 0.4)
+    assert cfg.collect.slow_rate == 1.0 and cfg.collect.jitter_rate == 0.5
+    assert cfg.eval.horizon == 77 and cfg.eval.horizon_factor == 0 and cfg.eval.seed == 5000
+    assert cfg.vac is None and cfg.variants == ("full-frame", "full+gap8")
+
+
+def test_run_help_lists_every_knob():
+    from click.testing import CliRunner
+    from frameskip_metaworld.cli import bench
+
+    out = CliRunner().invoke(bench, ["run", "--help"], terminal_width=200).output
+    for opt in (
+        "--warmup-fraction", "--pruned-ratio", "--pruned-batches", "--full-batches",
+        "--batch-size", "--lr", "--lr-schedule", "--checkpoints", "--pause-len",
+        "--slow-rate", "--jitter-rate", "--collect-workers", "--policy", "--variants",
+    ):  # fmt: skip
+        assert opt in out, opt
+    bad = CliRunner().invoke(bench, ["run", "--config", "smoke", "--pause-len", "x"])
+    assert bad.exit_code == 2 and "MIN-MAX" in bad.output
+    bad = CliRunner().invoke(bench, ["run", "--config", "smoke", "--variants", "full+zzz"])
+    assert bad.exit_code == 1 and "cannot read 'zzz'" in bad.output

@@ -50,3 +50,21 @@ def test_flow_matching_fits_a_state_dependent_chunk():
     # padded steps do not count
     pad[:, 2:] = True
     assert pol.loss(state, task, target, pad, gen).item() >= 0
+
+
+def test_image_policy_sees_the_image():
+    torch.manual_seed(0)
+    pol = FlowPolicy(5, 2, 2, chunk=4, hidden=32, layers=1, image_size=32)
+    assert pol.uses_images
+    state, task = torch.randn(3, 5), torch.tensor([0, 1, 0])
+    image = torch.randint(0, 256, (3, 32, 32, 3), dtype=torch.uint8)
+    noise = torch.randn(3, 4, 2, generator=torch.Generator().manual_seed(0))
+    a = pol.sample(state, task, noise, steps=2, image=image)
+    b = pol.sample(state, task, noise, steps=2, image=255 - image)
+    assert a.shape == (3, 4, 2) and not torch.equal(a, b)
+    loss = pol.loss(state, task, torch.zeros(3, 4, 2), image=image)
+    loss.backward()
+    assert pol.image_encoder[0].weight.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="image-conditioned"):
+        pol.sample(state, task, noise)
+    assert not FlowPolicy(5, 2, 2).uses_images

@@ -79,7 +79,7 @@ def test_table_shapes_with_intervals():
     md = to_markdown(tables)
     assert "Table 5" in md and "Table 3" in md and "| full-frame |" in md and "±" in md
     header = next(line for line in md.splitlines() if line.startswith("| variant"))
-    assert header.count("|") == len(TASKS) + 4
+    assert header.count("|") == len(TASKS) + 6  # name, tasks, Avg, 3 deltas
 
 
 def test_missing_and_stale_runs_are_reported():
@@ -120,3 +120,108 @@ def test_retention_analysis():
     assert share["approach"]["frames"] == pytest.approx(13 / 40)
     p = uniform_near_event(episodes, 0.2)
     assert 0.5 < p < 0.9
+
+
+def test_paired_interval_uses_per_seed_differences():
+    from frameskip_metaworld.tables import paired_delta
+
+    rng = np.random.default_rng(1)
+    base, arm = {}, {}
+    for seed, level in enumerate([0.2, 0.5, 0.8, 0.35]):  # large seed-to-seed spread
+        b = rng.random((2, 40)) < level
+        a = b.copy()
+        a[:, :4] = True  # the arm adds up to 4 successes per task on the same episodes
+        base[seed], arm[seed] = b, a
+    p = paired_delta(arm, base, reps=500)
+    per_seed = [float(arm[k].mean() - base[k].mean()) for k in range(4)]
+    assert p["per_seed"] == pytest.approx(per_seed)
+    assert p["mean"] == pytest.approx(np.mean(per_seed))
+    stat = seed_interval(per_seed)
+    assert (p["t_lo"], p["t_hi"]) == pytest.approx((stat["lo"], stat["hi"]))
+    assert 0 < p["boot_lo"] <= p["mean"] <= p["boot_hi"]
+    unpaired = bootstrap_delta(list(arm.values()), list(base.values()), reps=500)
+    assert p["t_hi"] - p["t_lo"] < unpaired["hi"] - unpaired["lo"]  # pairing removes spread
+    assert unpaired["lo"] < 0  # unpaired, the gain is not resolved
+    assert paired_delta({0: arm[0]}, {1: base[1]}) is None  # no common seed
+    one = paired_delta({0: arm[0]}, {0: base[0]}, reps=50)
+    assert one["t_lo"] is None and one["n_seeds"] == 1
+    with pytest.raises(ValueError, match="same episodes"):
+        paired_delta({0: arm[0]}, {0: base[0][:, :10]})
+
+
+def test_steps_to_reach():
+    from frameskip_metaworld.tables import steps_to_reach
+
+    marks = [100, 200, 300, 400]
+    assert steps_to_reach(marks, [0.1, 0.3, 0.5, 0.6], 0.4) == {
+        "step": 250.0,
+        "upper_bound": False,
+        "reached": True,
+    }
+    assert steps_to_reach(marks, [0.5, 0.6, 0.6, 0.6], 0.4)["upper_bound"] is True
+    assert steps_to_reach(marks, [0.1, 0.2, 0.2, 0.3], 0.4)["step"] is None
+    assert steps_to_reach(marks, [0.1, 0.4, 0.4, 0.4], 0.4)["step"] == 200.0
+
+
+def _curve_records(cfg, gain):
+    """Runs with evaluations at every checkpoint: success grows with the step; the arm
+    ``full`` is ``gain`` better at every checkpoint on the same episodes."""
+    marks = cfg.checkpoint_steps(cfg.budgets[0])
+    out = []
+    for spec in cfg.runs():
+        rng = np.random.default_rng(spec.seed)
+        checkpoints = []
+        for k, step in enumerate(marks):
+            rate = 0.2 + 0.15 * k + (gain if spec.variant == "full" else 0.0)
+            eps = {t: {"success": (rng.random(20) < rate).tolist()} for t in TASKS}
+            checkpoints.append({"step": step, "episodes": eps})
+        rec = _record(spec, {t: 0.5 for t in TASKS})
+        rec["episodes"] = checkpoints[-1]["episodes"]
+        rec["checkpoints"] = checkpoints
+        rec["train"] = {
+            "frames_total": 1000,
+            "steps": spec.steps,
+            "ratio_steps": {"1": spec.steps} if spec.ratio == 1.0 else {"1": 30, "0.2": 70},
+            "distinct_frames": {"1": 900},
+        }
+        rec["cache"] = {"achieved": {"kept_frames": 200}}
+        out.append(rec)
+    return out
+
+
+def test_curves_reach_and_plot(tmp_path):
+    import json
+
+    from frameskip_metaworld.tables import plot_curves
+
+    cfg = BenchConfig(
+        collect=CollectSpec(tasks=TASKS),
+        eval=EvalSpec(episodes=20),
+        variants=(FULL_FRAME, "random", "full"),
+        budgets=(100,),
+        sweep_ratios=(),
+        sweep_budgets=(),
+        checkpoints=4,
+        seeds=(0, 1, 2),
+    )
+    tables = build_tables(cfg, _curve_records(cfg, gain=0.2))
+    (cv,) = tables["curves"]
+    assert cv["checkpoints"] == [25, 50, 75, 100]
+    full, base = cv["arms"]["full"], cv["arms"][FULL_FRAME]
+    assert cv["target"] == pytest.approx(base["mean"][-1])
+    assert all(p["mean"] > 0.1 for p in full["paired"])  # the same rng draws, +0.2 rate
+    assert full["reach"]["reached"] and full["reach"]["step"] < 100
+    assert 0 < full["reach"]["compute_saved"] < 1
+    assert full["reach"]["bootstrap"]["reached_share"] > 0.9
+    assert base["paired"] is None and base["exposure"]["epochs_of_data"] == pytest.approx(
+        100 * 128 / 1000
+    )
+    assert full["exposure"]["passes_per_retained_frame"] == pytest.approx(70 * 128 / 200)
+    # markdown from the JSON round trip is the markdown of the tables
+    stored = json.loads(json.dumps(tables))
+    md = to_markdown(stored)
+    assert md == to_markdown(tables)
+    assert "Success versus steps" in md and "Steps to reach" in md and "compute saved" in md
+    png = plot_curves(stored["curves"], tmp_path / "curves.png", title="test")
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000

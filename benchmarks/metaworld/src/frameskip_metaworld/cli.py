@@ -49,33 +49,77 @@ def _names(text: str | None) -> tuple[str, ...] | None:
     return tuple(x for x in text.replace(",", " ").split() if x)
 
 
+def _pair(kind):
+    """A click callback reading ``MIN-MAX`` or ``MIN,MAX`` (or one number for both)."""
+
+    def parse(ctx, param, text):
+        if text is None:
+            return None
+        parts = text.replace(",", " ").replace("-", " ").split()
+        try:
+            values = tuple(kind(x) for x in parts)
+        except ValueError:
+            values = ()
+        if len(values) == 1:
+            values = values * 2
+        if len(values) != 2:
+            raise click.BadParameter(f"expected MIN-MAX like '5-15', got {text!r}")
+        return values
+
+    return parse
+
+
+# option name -> (section of BenchConfig or None for the top level, field)
+_FIELDS = {
+    "tasks": ("collect", "tasks"),
+    "demos": ("collect", "demos_per_task"),
+    "noise": ("collect", "noise"),
+    "pause_rate": ("collect", "pause_rate"),
+    "pause_len": ("collect", "pause_len"),
+    "slow_rate": ("collect", "slow_rate"),
+    "slow_len": ("collect", "slow_len"),
+    "slow_speed": ("collect", "slow_speed"),
+    "jitter_rate": ("collect", "jitter_rate"),
+    "jitter_len": ("collect", "jitter_len"),
+    "jitter_scale": ("collect", "jitter_scale"),
+    "max_steps": ("collect", "max_steps"),
+    "collect_seed": ("collect", "seed"),
+    "image_size": ("collect", "image_size"),
+    "batch_size": ("train", "batch_size"),
+    "lr": ("train", "lr"),
+    "lr_schedule": ("train", "lr_schedule"),
+    "lr_warmup": ("train", "lr_warmup"),
+    "policy": ("train", "policy"),
+    "episodes": ("eval", "episodes"),
+    "eval_seed": ("eval", "seed"),
+    "horizon": ("eval", "horizon"),
+}
+
+
 def configure(name: str, **over) -> BenchConfig:
     """A named configuration with command-line overrides (None leaves a field as is)."""
     import dataclasses
 
     cfg = get_config(name)
-    collect = {
-        k: v
-        for k, v in {
-            "tasks": over.pop("tasks", None),
-            "demos_per_task": over.pop("demos", None),
-            "noise": over.pop("noise", None),
-            "pause_rate": over.pop("pause_rate", None),
-            "image_size": over.pop("image_size", None),
-        }.items()
-        if v is not None
-    }
-    evaluation = {
-        k: v for k, v in {"episodes": over.pop("episodes", None)}.items() if v is not None
-    }
+    sections: dict[str, dict] = {"collect": {}, "train": {}, "eval": {}}
+    for key in list(over):
+        if key in _FIELDS:
+            section, field = _FIELDS[key]
+            value = over.pop(key)
+            if value is not None:
+                sections[section][field] = value
+    if "horizon" in sections["eval"]:
+        sections["eval"]["horizon_factor"] = 0.0  # an explicit horizon is the horizon
     seeds = over.pop("seeds", None)
     if seeds is not None and len(seeds) == 1 and seeds[0] > 0 and name != "smoke":
         seeds = tuple(range(seeds[0]))  # "--seeds 3" means seeds 0, 1, 2
+    vac = over.pop("vac", None)
     top = {k: v for k, v in {**over, "seeds": seeds}.items() if v is not None}
-    if collect:
-        top["collect"] = dataclasses.replace(cfg.collect, **collect)
-    if evaluation:
-        top["eval"] = dataclasses.replace(cfg.eval, **evaluation)
+    if vac is not None:
+        top["vac"] = None if vac in ("none", "off") else vac
+    for section, values in sections.items():
+        if values:
+            top[section] = dataclasses.replace(getattr(cfg, section), **values)
     return cfg.replace(**top) if top else cfg
 
 
@@ -89,34 +133,139 @@ config_option = click.option(
     type=click.Choice(sorted(CONFIGS)),
     default="default",
     show_default=True,
-    help="default: the published run (~90 min on 2 cores); smoke: CI (< 3 min).",
+    help="default: the first published run; smoke: CI (< 3 min); rich / limited / image: "
+    "the regime study (D1 / D2 / D3, docs/results.md).",
 )
 out_option = click.option(
     "--out", type=click.Path(file_okay=False), help="Output directory [bench-out/<config>]."
 )
 
 
+def _apply(f, options):
+    for opt in reversed(options):
+        f = opt(f)
+    return f
+
+
 def collect_options(f):
-    for opt in reversed(
+    """Options of the collection (every one overrides the named configuration)."""
+    return _apply(
+        f,
         [
-            click.option("--tasks", help="Meta-World tasks, comma separated."),
+            click.option(
+                "--tasks",
+                callback=lambda c, p, v: _names(v),
+                help="Meta-World tasks, comma separated.",
+            ),
             click.option("--demos", type=int, help="Successful demonstrations per task."),
             click.option("--noise", type=float, help="Executed-action noise std on xyz."),
             click.option(
                 "--pause-rate",
                 type=float,
-                help="Teleoperation-like pauses per 80 steps (0: scripted regime).",
+                help="Teleoperation-like pauses per 80 steps (0: none).",
             ),
+            click.option("--pause-len", callback=_pair(int), help="Steps of one pause, MIN-MAX."),
+            click.option(
+                "--slow-rate",
+                type=float,
+                help="Slow (hesitant) segments per 80 steps: the expert's xyz scaled down.",
+            ),
+            click.option("--slow-len", callback=_pair(int), help="Steps of a slow segment."),
+            click.option(
+                "--slow-speed",
+                callback=_pair(float),
+                help="Speed factor of a slow segment, MIN-MAX.",
+            ),
+            click.option(
+                "--jitter-rate", type=float, help="Small corrective jitters per 80 steps."
+            ),
+            click.option("--jitter-len", callback=_pair(int), help="Steps of one jitter."),
+            click.option("--jitter-scale", type=float, help="xyz command magnitude of a jitter."),
+            click.option("--max-steps", type=int, help="Expert steps before an attempt fails."),
+            click.option("--collect-seed", type=int, help="First demonstration seed."),
             click.option("--image-size", type=int, help="Camera resolution (64-128 px)."),
-        ]
-    ):
-        f = opt(f)
-    return f
+            click.option(
+                "--collect-workers", type=int, help="Processes that simulate demonstrations."
+            ),
+        ],
+    )
 
 
-def _collect_overrides(tasks, demos, noise, pause_rate, image_size) -> dict:
-    return dict(
-        tasks=_names(tasks), demos=demos, noise=noise, pause_rate=pause_rate, image_size=image_size
+def plan_options(f):
+    """Options of the training schedule, the method and the evaluation."""
+    return _apply(
+        f,
+        [
+            click.option(
+                "--workers", type=int, help="Runs trained in parallel (one torch thread each)."
+            ),
+            click.option(
+                "--seeds",
+                callback=lambda c, p, v: _ints(v),
+                help="Training seeds ('3' means 0,1,2; or a list '0,4,7').",
+            ),
+            click.option(
+                "--budgets",
+                callback=lambda c, p, v: _ints(v),
+                help="Optimiser-step budgets of Table 5, e.g. '1000,4000'.",
+            ),
+            click.option(
+                "--sweep-budgets",
+                callback=lambda c, p, v: _ints(v),
+                help="Budgets of the retention sweep (Table 3); '' for none.",
+            ),
+            click.option(
+                "--variants",
+                callback=lambda c, p, v: _names(v),
+                help="Table 5 rows, comma separated: full-frame or a preset "
+                f"({', '.join(VARIANTS[1:])}) with overrides, e.g. full+gap8, full+kmin10, "
+                "avi+tpi+pruning.k_min=3.",
+            ),
+            click.option(
+                "--sweep-ratios",
+                callback=lambda c, p, v: _floats(v),
+                help="Table 3 rows, e.g. '0.1,0.2,0.5,1.0'; '' for none.",
+            ),
+            click.option(
+                "--warmup-sweep",
+                callback=lambda c, p, v: _floats(v),
+                help="Warmup shares of the budget to sweep, e.g. '0,0.1,0.4'.",
+            ),
+            click.option(
+                "--warmup-fraction", type=float, help="Full-frame warmup as a share of the budget."
+            ),
+            click.option(
+                "--pruned-ratio", type=float, help="Retention ratio of the pruned batches."
+            ),
+            click.option(
+                "--pruned-batches", type=int, help="Pruned batches per cycle after warmup."
+            ),
+            click.option(
+                "--full-batches", type=int, help="Full-frame batches per cycle after warmup."
+            ),
+            click.option(
+                "--checkpoints", type=int, help="Evaluations per run, evenly spaced (curves)."
+            ),
+            click.option("--batch-size", type=int, help="Frames per mini-batch."),
+            click.option("--lr", type=float, help="AdamW peak learning rate."),
+            click.option(
+                "--lr-schedule",
+                type=click.Choice(["cosine", "constant"]),
+                help="Learning-rate schedule.",
+            ),
+            click.option("--lr-warmup", type=int, help="Linear learning-rate warmup steps."),
+            click.option(
+                "--policy",
+                type=click.Choice(["state", "image"]),
+                help="state: MLP on state + task; image: a small CNN on the camera too.",
+            ),
+            click.option(
+                "--episodes", type=int, help="Evaluation episodes per task (and checkpoint)."
+            ),
+            click.option("--eval-seed", type=int, help="First evaluation seed."),
+            click.option("--horizon", type=int, help="Evaluation steps before an episode fails."),
+            click.option("--vac", help="VAC encoder for the VAC variants: pixels | dinov2 | none."),
+        ],
     )
 
 
@@ -132,6 +281,10 @@ class _BenchGroup(click.Group):
             return super().invoke(ctx)
         except (ValueError, FileNotFoundError, KeyError) as err:
             raise click.ClickException(str(err).strip("'\"")) from None
+        except ImportError as err:
+            raise click.ClickException(
+                f"{err}: the harness needs its dependencies (pip install -e benchmarks/metaworld)"
+            ) from None
 
 
 @click.group(cls=_BenchGroup)
@@ -142,7 +295,7 @@ def bench() -> None:
 # -- collect --------------------------------------------------------------------------------------
 
 
-def _collect_with_progress(spec, out: Path, force: bool = False):
+def _collect_with_progress(spec, out: Path, force: bool = False, workers: int = 1):
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from frameskip_metaworld.collect import collect
@@ -164,7 +317,7 @@ def _collect_with_progress(spec, out: Path, force: bool = False):
             done["n"] += 1
             bar.update(job, completed=done["n"], description=task)
 
-        return collect(spec, out, force=force, progress=step)
+        return collect(spec, out, force=force, progress=step, workers=workers)
 
 
 def _print_collection(collection) -> None:
@@ -196,15 +349,18 @@ def _print_collection(collection) -> None:
 @out_option
 @collect_options
 @click.option("--force", is_flag=True, help="Collect again even if a matching collection exists.")
-def collect_cmd(config_name, out, tasks, demos, noise, pause_rate, image_size, force):
-    """Record scripted-expert demonstrations into a LeRobot v3.0 dataset (+ stage annotations)."""
+def collect_cmd(config_name, out, force, **over):
+    """Record scripted-expert demonstrations into a LeRobot v3.0 dataset (+ stage annotations).
+
+    The camera is recorded only when the configuration's arms need it (VAC from video or
+    the image policy)."""
     from frameskip_metaworld.runner import DATA_DIR
 
     _quiet_logs()
-    over = _collect_overrides(tasks, demos, noise, pause_rate, image_size)
     cfg = configure(config_name, **over)
     root = _default_out(config_name, out) / DATA_DIR
-    collection = _collect_with_progress(cfg.collect, root, force=force)
+    spec = cfg.collect_spec()
+    collection = _collect_with_progress(spec, root, force=force, workers=cfg.collect_workers)
     _print_collection(collection)
 
 
@@ -215,35 +371,9 @@ def collect_cmd(config_name, out, tasks, demos, noise, pause_rate, image_size, f
 @config_option
 @out_option
 @collect_options
-@click.option("--workers", type=int, help="Runs in parallel (one torch thread each).")
-@click.option("--seeds", help="Training seeds ('3' means 0,1,2; or a list '0,4,7').")
-@click.option("--budgets", help="Optimiser-step budgets of Table 5, e.g. '1000,4000'.")
-@click.option("--sweep-budgets", help="Budgets of the retention sweep (Table 3).")
-@click.option("--variants", help=f"Table 5 rows, comma separated ({', '.join(VARIANTS)}).")
-@click.option("--sweep-ratios", help="Table 3 rows, e.g. '0.1,0.2,0.3,0.5,1.0'.")
-@click.option("--warmup-sweep", help="Warmup shares of the budget to sweep, e.g. '0,0.1,0.4'.")
-@click.option("--episodes", type=int, help="Evaluation episodes per task.")
-@click.option("--vac", help="VAC encoder for the VAC variants: pixels | dinov2 | none.")
+@plan_options
 @click.option("--table/--no-table", default=True, show_default=True, help="Print the tables.")
-def run_cmd(
-    config_name,
-    out,
-    tasks,
-    demos,
-    noise,
-    pause_rate,
-    image_size,
-    workers,
-    seeds,
-    budgets,
-    sweep_budgets,
-    variants,
-    sweep_ratios,
-    warmup_sweep,
-    episodes,
-    vac,
-    table,
-):
+def run_cmd(config_name, out, table, **over):
     """Collect (once), score, train and evaluate every run; finished runs are not redone."""
     from rich.progress import (
         BarColumn,
@@ -256,31 +386,17 @@ def run_cmd(
     from frameskip_metaworld.runner import DATA_DIR, plan, run_jobs, write_summary
 
     _quiet_logs()
-    cfg = configure(
-        config_name,
-        **_collect_overrides(tasks, demos, noise, pause_rate, image_size),
-        seeds=_ints(seeds),
-        budgets=_ints(budgets),
-        sweep_budgets=_ints(sweep_budgets),
-        variants=_names(variants),
-        sweep_ratios=_floats(sweep_ratios),
-        warmup_sweep=_floats(warmup_sweep),
-        episodes=episodes,
-        vac=None if vac in ("none", "off") else vac,
-    )
-    if vac in ("none", "off"):
-        cfg = cfg.replace(vac=None)
+    cfg = configure(config_name, **over)
     root = _default_out(config_name, out)
     start = time.perf_counter()
-    _collect_with_progress(cfg.collect, root / DATA_DIR)
+    _collect_with_progress(cfg.collect_spec(), root / DATA_DIR, workers=cfg.collect_workers)
     with console.status("scoring: one cache per variant"):
         the_plan = plan(cfg, root)
     encoders = sorted({str(i.get("label") or i.get("encoder")) for i in the_plan.caches.values()})
     console.print(
         f"{len(the_plan.jobs)} runs to do, {len(the_plan.done)} already finished; "
-        f"VAC encoders: {', '.join(encoders)}"
+        f"VAC encoders: {', '.join(encoders)}; {the_plan.collection.info['frames']} frames"
     )
-    n_workers = cfg.workers if workers is None else workers
     with Progress(
         TextColumn("[bold]runs[/] {task.description}"),
         BarColumn(),
@@ -298,9 +414,15 @@ def run_cmd(
                 advance=1,
                 description=f"{record['run_id']}: {record['mean_success']:.2f}",
             )
+            console.print(
+                f"{time.strftime('%H:%M:%S')} {record['run_id']}: "
+                + ", ".join(f"{c['step']}: {c['mean_success']:.3f}" for c in record["checkpoints"])
+                + f" ({record['seconds']:.0f}s)",
+                highlight=False,
+            )
 
-        records = run_jobs(the_plan.jobs, workers=n_workers, on_done=done)
-    summary = write_summary(cfg, root, the_plan, records, n_workers, time.perf_counter() - start)
+        records = run_jobs(the_plan.jobs, workers=cfg.workers, on_done=done)
+    summary = write_summary(cfg, root, the_plan, records, cfg.workers, time.perf_counter() - start)
     console.print(
         f"finished in {time.perf_counter() - start:.0f}s; results in {root / 'runs'} "
         f"({summary['runs']['total']} runs)"
@@ -312,31 +434,51 @@ def run_cmd(
 # -- table ----------------------------------------------------------------------------------------
 
 
+TABLE_FILES = ("table5", "table3", "warmup", "curves")
+
+
 def _print_tables(
-    cfg: BenchConfig, root: Path, json_dir: Path | None, markdown: Path | None = None
+    cfg: BenchConfig,
+    root: Path,
+    json_dir: Path | None,
+    markdown: Path | None = None,
+    plot: Path | None = None,
 ):
+    """Build the tables, write them as JSON, then print the markdown made from the JSON
+    files read back (so every number printed is one stored there) and draw the curves."""
     from frameskip_metaworld.runner import expected_digests, load_records
-    from frameskip_metaworld.tables import analysis_for, build_tables, to_markdown
+    from frameskip_metaworld.tables import analysis_for, build_tables, plot_curves, to_markdown
 
     records = load_records(root)
     if not records:
         raise click.ClickException(f"no finished runs under {root / 'runs'}")
     tables = build_tables(cfg, records, expected_digests(cfg, root))
     analysis = analysis_for(cfg, root)
-    text = to_markdown(tables, analysis)
-    click.echo(text)
     json_dir = json_dir or root / "tables"
     json_dir.mkdir(parents=True, exist_ok=True)
     meta = _table_meta(cfg, root)
-    for name in ("table5", "table3", "warmup"):
+    head = {"tasks": tables["tasks"], "episodes_per_task": tables["episodes_per_task"]}
+    for name in TABLE_FILES:
         if tables.get(name):
-            payload = {"meta": meta, "tasks": tables["tasks"], "tables": tables[name]}
-            write_json_atomic(json_dir / f"{name}.json", payload)
+            write_json_atomic(
+                json_dir / f"{name}.json", {"meta": meta, **head, "tables": tables[name]}
+            )
     if analysis:
-        payload = {"meta": meta, **analysis}
-        write_json_atomic(json_dir / "retention_analysis.json", payload)
+        write_json_atomic(json_dir / "retention_analysis.json", {"meta": meta, **analysis})
+    stored = dict(head)
+    for name in TABLE_FILES:
+        path = json_dir / f"{name}.json"
+        stored[name] = json.loads(path.read_text())["tables"] if tables.get(name) else []
+    analysis_path = json_dir / "retention_analysis.json"
+    stored_analysis = json.loads(analysis_path.read_text()) if analysis else None
+    text = to_markdown(stored, stored_analysis)
+    click.echo(text)
     if markdown:
         write_text_atomic(markdown, text)
+    if plot and stored["curves"]:
+        title = f"{cfg.name}: {meta['regime']}, {cfg.collect.demos_per_task} demos/task"
+        plot_curves(stored["curves"], plot, title=title)
+        console.print(f"curves plotted to {plot}", style="dim")
     console.print(f"JSON tables in {json_dir}", style="dim")
 
 
@@ -364,28 +506,37 @@ def _table_meta(cfg: BenchConfig, root: Path) -> dict:
     "--json-dir", type=click.Path(file_okay=False), help="Where the JSON tables go [OUT/tables]."
 )
 @click.option("--markdown", type=click.Path(dir_okay=False), help="Also write the markdown here.")
-@click.option("--seeds", help="Training seeds the tables cover ('3' means 0,1,2).")
-@click.option("--budgets", help="Budgets of Table 5.")
-@click.option("--sweep-budgets", help="Budgets of Table 3.")
-@click.option("--warmup-sweep", help="Warmup shares, as given to `run`.")
-def table_cmd(config_name, out, json_dir, markdown, seeds, budgets, sweep_budgets, warmup_sweep):
-    """Print Table 5 (variants x tasks) and Table 3 (retention sweep) as markdown; save JSON."""
+@click.option("--plot", type=click.Path(dir_okay=False), help="Draw the curves to this PNG.")
+@click.option("--seeds", callback=lambda c, p, v: _ints(v), help="Training seeds the tables cover.")
+@click.option("--budgets", callback=lambda c, p, v: _ints(v), help="Budgets of Table 5.")
+@click.option("--sweep-budgets", callback=lambda c, p, v: _ints(v), help="Budgets of Table 3.")
+@click.option(
+    "--warmup-sweep", callback=lambda c, p, v: _floats(v), help="Warmup shares, as given to `run`."
+)
+def table_cmd(config_name, out, json_dir, markdown, plot, **over):
+    """Print Table 5, Table 3, the curves and the retention analysis (markdown); save JSON.
+
+    The configuration is the one ``run`` stored in OUT/bench.json when it is the same named
+    configuration, else the named one; the options given here narrow it."""
     _quiet_logs()
     root = _default_out(config_name, out)
-    cfg = configure(
-        config_name,
-        seeds=_ints(seeds),
-        budgets=_ints(budgets),
-        sweep_budgets=_ints(sweep_budgets),
-        warmup_sweep=_floats(warmup_sweep),
-    )
+    cfg = get_config(config_name)
     summary = root / "bench.json"
     if summary.is_file():  # the configuration the runs were made with
         stored = json.loads(summary.read_text()).get("config")
         if stored and stored.get("name") == cfg.name:
             cfg = _config_from_dict(stored, cfg)
+    seeds = over.pop("seeds")
+    if seeds is not None and len(seeds) == 1 and seeds[0] > 0 and config_name != "smoke":
+        seeds = tuple(range(seeds[0]))
+    changes = {k: v for k, v in {**over, "seeds": seeds}.items() if v is not None}
+    cfg = cfg.replace(**changes) if changes else cfg
     _print_tables(
-        cfg, root, Path(json_dir) if json_dir else None, Path(markdown) if markdown else None
+        cfg,
+        root,
+        Path(json_dir) if json_dir else None,
+        Path(markdown) if markdown else None,
+        Path(plot) if plot else None,
     )
 
 

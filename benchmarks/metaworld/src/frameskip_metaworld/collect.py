@@ -5,16 +5,24 @@ For each task, demonstration ``k`` tries variant seeds ``seed + k, ...`` until
 
 * executes the expert's action with Gaussian noise on xyz (``noise``; the gripper stays
   clean) while recording the *clean* action clipped to the action space;
-* optionally inserts teleoperation-like pauses (``pause_rate`` per 80 steps, seeded): the
-  hand holds still with the gripper command held, recorded as such;
+* optionally makes the demonstration teleoperation-like (all seeded, recorded as executed):
+  pauses (``pause_rate`` per 80 steps; the hand holds still, the gripper command held),
+  slow segments (``slow_rate``; the expert's xyz command scaled by a factor in
+  ``slow_speed``) and small corrective jitters (``jitter_rate``; a short move of
+  ``jitter_scale`` in a random direction and back, then the expert corrects from where the
+  hand is);
 * ends ``tail`` steps after the first success, the tail being a scripted release: the
   gripper opens for 3 steps, then the hand retreats upward with the gripper open.
 
-Each attempt is first simulated without rendering; only successful ones are replayed
-(deterministically, same seed) with the camera on. Written under ``out``:
+Each attempt is first simulated without rendering; with ``video`` only successful ones are
+replayed (deterministically, same seed) with the camera on; without it nothing is rendered
+(~10x cheaper). Attempts run in ``workers`` processes; the dataset does not depend on how
+many: per task, the first ``demos_per_task`` successful seeds in seed order are kept.
+Written under ``out``:
 
 * ``dataset/``: LeRobot v3.0 (``observation.state`` (39,), ``action`` (4,) named
-  ``dx, dy, dz, gripper``, ``observation.images.<camera>`` video, task text);
+  ``dx, dy, dz, gripper``, with ``video`` an ``observation.images.<camera>`` video, task
+  text);
 * ``stages.yaml``: stage annotations (grasp, release, success) of a ``annotate_fraction``
   subset of episodes, in :mod:`frameskip.annotations`' format (for the GMM prior);
 * ``collection.json``: the spec, per-episode seeds, lengths, stage events of *every*
@@ -52,6 +60,7 @@ from frameskip_metaworld.sim import (
     ACTION_NAMES,
     STATE_NAMES,
     close_env,
+    ensure_gl_backend,
     expert,
     make_env,
     render_upright,
@@ -90,6 +99,8 @@ class Demo:
         touching: (T,) bool, finger pads touching the main object after each action.
         success_step: first frame whose action led to success, or None (failed).
         pauses: (start frame, length) of inserted pauses.
+        slow: (start frame, length, speed factor) of slow segments.
+        jitters: (start frame, length) of corrective jitters.
     """
 
     task: str
@@ -102,6 +113,8 @@ class Demo:
     touching: np.ndarray
     success_step: int | None
     pauses: list[tuple[int, int]] = field(default_factory=list)
+    slow: list[tuple[int, int, float]] = field(default_factory=list)
+    jitters: list[tuple[int, int]] = field(default_factory=list)
 
     @property
     def length(self) -> int:
@@ -113,29 +126,85 @@ def noise_rng(task: str, seed: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), zlib.crc32(task.encode())]))
 
 
+class _Segments:
+    """The seeded teleoperation-like segments of one attempt (see the module docstring).
+
+    At every step before success with no segment running, a pause, a slow segment and a
+    jitter may start, in that order, each with probability ``rate / 80``; a kind whose rate
+    is 0 draws nothing, so attempts of a spec without it are unchanged.
+    """
+
+    def __init__(self, spec: CollectSpec, rng: np.random.Generator) -> None:
+        self.spec, self.rng = spec, rng
+        self.kind: str | None = None
+        self.left = 0
+        self.speed = 1.0
+        self.direction = np.zeros(3)
+        self.length = 0
+        self.pauses: list[tuple[int, int]] = []
+        self.slow: list[tuple[int, int, float]] = []
+        self.jitters: list[tuple[int, int]] = []
+
+    def _length(self, bounds: tuple[int, int]) -> int:
+        return int(self.rng.integers(bounds[0], bounds[1] + 1))
+
+    def maybe_start(self, t: int) -> None:
+        spec, rng = self.spec, self.rng
+        if self.left > 0 or t == 0:
+            return
+        if spec.pause_rate > 0 and rng.random() < spec.pause_rate / STEPS_PER_SECOND:
+            self.kind, self.left = "pause", self._length(spec.pause_len)
+            self.pauses.append((t, self.left))
+        elif spec.slow_rate > 0 and rng.random() < spec.slow_rate / STEPS_PER_SECOND:
+            self.kind, self.left = "slow", self._length(spec.slow_len)
+            self.speed = float(rng.uniform(*spec.slow_speed))
+            self.slow.append((t, self.left, round(self.speed, 4)))
+        elif spec.jitter_rate > 0 and rng.random() < spec.jitter_rate / STEPS_PER_SECOND:
+            self.kind, self.left = "jitter", self._length(spec.jitter_len)
+            self.length = self.left
+            d = rng.normal(size=3)
+            self.direction = spec.jitter_scale * d / max(float(np.linalg.norm(d)), 1e-9)
+            self.jitters.append((t, self.left))
+        else:
+            self.kind = None
+
+    def action(self, expert_action, obs: np.ndarray, last_grip: float) -> np.ndarray | None:
+        """The segment's clean action this step (None: the expert's own, noisy);
+        ``expert_action(obs)`` is called only in a slow segment."""
+        if self.left <= 0:
+            return None
+        self.left -= 1
+        if self.kind == "pause":
+            return np.array([0.0, 0.0, 0.0, last_grip])
+        if self.kind == "jitter":
+            out_leg = self.left >= self.length // 2  # first half out, second half back
+            xyz = self.direction if out_leg else -self.direction
+            return np.array([*xyz, last_grip])
+        clean = np.clip(np.asarray(expert_action(obs), dtype=np.float64), -1, 1)
+        clean[:3] *= self.speed
+        return clean
+
+
 def rollout_expert(env, task: str, seed: int, spec: CollectSpec, *, render: bool) -> Demo:
     """Run the scripted expert on variant ``seed`` (see the module docstring)."""
     rng = noise_rng(task, seed)
     policy = expert(task)
     env.max_path_length = 10**9  # the attempt ends by our own rules
     obs = reset_variant(env, seed)
-    hazard = spec.pause_rate / STEPS_PER_SECOND
+    segments = _Segments(spec, rng)
     states, actions, images, success, grasp, touching = [], [], [], [], [], []
-    pauses: list[tuple[int, int]] = []
     success_step = None
     expert_steps = 0
-    pause_left = 0
     last_grip = 0.0
     t = 0
     while True:
         if success_step is None:
-            if spec.pause_rate > 0 and t > 0 and pause_left == 0 and rng.random() < hazard:
-                pause_left = int(rng.integers(spec.pause_len[0], spec.pause_len[1] + 1))
-                pauses.append((t, pause_left))
-            if pause_left > 0:
-                clean = np.array([0.0, 0.0, 0.0, last_grip])
+            segments.maybe_start(t)
+            was_slow = segments.kind == "slow" and segments.left > 0
+            clean = segments.action(policy.get_action, obs, last_grip)
+            if clean is not None:
                 executed = clean
-                pause_left -= 1
+                expert_steps += int(was_slow)
             else:
                 clean = np.clip(np.asarray(policy.get_action(obs), dtype=np.float64), -1, 1)
                 executed = clean.copy()
@@ -175,7 +244,9 @@ def rollout_expert(env, task: str, seed: int, spec: CollectSpec, *, render: bool
         grasp_info=np.asarray(grasp),
         touching=np.asarray(touching),
         success_step=success_step,
-        pauses=pauses,
+        pauses=segments.pauses,
+        slow=segments.slow,
+        jitters=segments.jitters,
     )
 
 
@@ -295,11 +366,13 @@ def collect(
     *,
     force: bool = False,
     progress: Callable[[str, int, int], None] | None = None,
+    workers: int = 1,
 ) -> Collection:
     """Collect (or reuse) the demonstrations of ``spec`` under ``out``.
 
     A finished collection with the same spec is reused; anything else there is replaced.
-    ``progress(task, kept, wanted)`` is called after each kept demonstration.
+    ``progress(task, kept, wanted)`` is called after each kept demonstration. ``workers``
+    processes simulate attempts in parallel (the result does not depend on it).
     """
     spec.validate()
     out = Path(out)
@@ -321,7 +394,7 @@ def collect(
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     start = time.perf_counter()
-    cam = camera_key(spec.camera)
+    cam = camera_key(spec.camera) if spec.video else None
     features = {
         "observation.state": {
             "dtype": "float32",
@@ -329,63 +402,39 @@ def collect(
             "names": list(STATE_NAMES),
         },
         "action": {"dtype": "float32", "shape": (len(ACTION_NAMES),), "names": list(ACTION_NAMES)},
-        cam: {
+    }
+    if cam:
+        features[cam] = {
             "dtype": "video",
             "shape": (spec.image_size, spec.image_size, 3),
             "names": ["height", "width", "channels"],
-        },
-    }
+        }
     dataset = LeRobotDataset.create(
         repo_id=REPO_ID,
         fps=spec.fps,
         features=features,
         root=out / DATASET_DIR,
         robot_type="sawyer",
-        use_videos=True,
+        use_videos=bool(cam),
     )
     episodes: list[dict] = []
     signals: dict[str, np.ndarray] = {}
     per_task: dict[str, dict] = {}
-    sim_seconds = render_seconds = 0.0
+    timing = {"simulate": 0.0, "simulate_and_render": 0.0}
+    attempts = _AttemptRunner(spec, workers)
     try:
         for task in spec.tasks:
-            env = make_env(task, render=True, image_size=spec.image_size, camera=spec.camera)
             kept, failed = 0, []
-            seed = spec.seed
-            try:
-                while kept < spec.demos_per_task:
-                    if seed - spec.seed > 20 * spec.demos_per_task + 20:
-                        raise RuntimeError(
-                            f"{task}: the expert failed {len(failed)} of {seed - spec.seed} "
-                            "attempts; lower collect.noise or raise collect.max_steps"
-                        )
-                    t0 = time.perf_counter()
-                    dry = rollout_expert(env, task, seed, spec, render=False)
-                    sim_seconds += time.perf_counter() - t0
-                    if dry.success_step is None:
-                        failed.append(seed)
-                        seed += 1
-                        continue
-                    t0 = time.perf_counter()
-                    demo = rollout_expert(env, task, seed, spec, render=True)
-                    render_seconds += time.perf_counter() - t0
-                    if demo.success_step != dry.success_step or not np.array_equal(
-                        demo.actions, dry.actions
-                    ):
-                        logger.warning("%s seed %d did not replay identically; dropped", task, seed)
-                        failed.append(seed)
-                        seed += 1
-                        continue
-                    for name in SIGNALS:
-                        signals[f"{name}_{len(episodes)}"] = getattr(demo, name)
-                    signals[f"gripper_{len(episodes)}"] = demo.actions[:, 3]
-                    episodes.append(_write_episode(dataset, demo, cam, len(episodes)))
-                    kept += 1
-                    seed += 1
-                    if progress:
-                        progress(task, kept, spec.demos_per_task)
-            finally:
-                close_env(env)
+            for demo, seconds in attempts.successes(task, failed):
+                for name, value in seconds.items():
+                    timing[name] += value
+                for name in SIGNALS:
+                    signals[f"{name}_{len(episodes)}"] = getattr(demo, name)
+                signals[f"gripper_{len(episodes)}"] = demo.actions[:, 3]
+                episodes.append(_write_episode(dataset, demo, cam, len(episodes)))
+                kept += 1
+                if progress:
+                    progress(task, kept, spec.demos_per_task)
             per_task[task] = {
                 "kept": kept,
                 "attempts": kept + len(failed),
@@ -394,6 +443,7 @@ def collect(
             }
             logger.info("%s: kept %d of %d attempts", task, kept, kept + len(failed))
     finally:
+        attempts.close()
         dataset.finalize()
 
     np.savez_compressed(out / SIGNALS_FILE, **signals)
@@ -406,16 +456,14 @@ def collect(
         "regime": spec.regime,
         "dataset": DATASET_DIR,
         "camera_key": cam,
+        "video": bool(cam),
         "annotations": ANNOTATIONS_FILE,
         "annotated_episodes": [int(i) for i in subset],
         "episodes": episodes,
         "per_task": per_task,
         "frames": int(sum(e["length"] for e in episodes)),
-        "seconds": {
-            "total": time.perf_counter() - start,
-            "simulate": sim_seconds,
-            "simulate_and_render": render_seconds,
-        },
+        "seconds": {"total": time.perf_counter() - start, **timing},
+        "workers": workers,
         "versions": _versions(),
     }
     write_json_atomic(meta, info)
@@ -492,17 +540,13 @@ def make_metaworld_demo_dataset(
     return collect(spec, root)
 
 
-def _write_episode(dataset, demo: Demo, cam: str, episode_index: int) -> dict:
+def _write_episode(dataset, demo: Demo, cam: str | None, episode_index: int) -> dict:
     text = task_text(demo.task)
     for t in range(demo.length):
-        dataset.add_frame(
-            {
-                "observation.state": demo.states[t],
-                "action": demo.actions[t],
-                cam: demo.images[t],
-                "task": text,
-            }
-        )
+        frame = {"observation.state": demo.states[t], "action": demo.actions[t], "task": text}
+        if cam:
+            frame[cam] = demo.images[t]
+        dataset.add_frame(frame)
     dataset.save_episode()
     events, sources = stage_events(demo.success, demo.grasp_info, demo.touching, demo.actions[:, 3])
     return {
@@ -515,4 +559,104 @@ def _write_episode(dataset, demo: Demo, cam: str, episode_index: int) -> dict:
         "events": events,
         "event_sources": sources,
         "pauses": [list(p) for p in demo.pauses],
+        "slow": [list(p) for p in demo.slow],
+        "jitters": [list(p) for p in demo.jitters],
     }
+
+
+# -- attempts, in this process or in worker processes ---------------------------------------------
+
+_WORKER: dict = {}
+
+
+def _init_attempt_worker(spec: CollectSpec) -> None:
+    ensure_gl_backend()
+    logging.basicConfig(level=logging.WARNING)
+    _WORKER.clear()
+    _WORKER["spec"] = spec
+
+
+def _attempt(job: tuple[str, int]) -> tuple[Demo | None, int, dict]:
+    """Simulate one attempt (and, with video and success, replay it with the camera).
+
+    Returns ``(demo or None when it failed, seed, seconds)``. Environments are created once
+    per process and task.
+    """
+    task, seed = job
+    spec: CollectSpec = _WORKER["spec"]
+    envs = _WORKER.setdefault("envs", {})
+    if task not in envs:
+        envs[task] = make_env(
+            task, render=spec.video, image_size=spec.image_size, camera=spec.camera
+        )
+    env = envs[task]
+    seconds = {"simulate": 0.0, "simulate_and_render": 0.0}
+    t0 = time.perf_counter()
+    dry = rollout_expert(env, task, seed, spec, render=False)
+    seconds["simulate"] = time.perf_counter() - t0
+    if dry.success_step is None:
+        return None, seed, seconds
+    if not spec.video:
+        return dry, seed, seconds
+    t0 = time.perf_counter()
+    demo = rollout_expert(env, task, seed, spec, render=True)
+    seconds["simulate_and_render"] = time.perf_counter() - t0
+    if demo.success_step != dry.success_step or not np.array_equal(demo.actions, dry.actions):
+        logger.warning("%s seed %d did not replay identically; dropped", task, seed)
+        return None, seed, seconds
+    return demo, seed, seconds
+
+
+class _AttemptRunner:
+    """Yields a task's first ``demos_per_task`` successful attempts in seed order.
+
+    Seeds are tried in blocks (as many as still needed, plus a margin), in this process for
+    one worker or in a spawned pool; results are consumed in seed order, so which seeds are
+    kept does not depend on the number of workers.
+    """
+
+    def __init__(self, spec: CollectSpec, workers: int) -> None:
+        self.spec, self.workers = spec, max(1, int(workers))
+        self.pool = None
+        if self.workers > 1:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")
+            self.pool = ctx.Pool(self.workers, _init_attempt_worker, (spec,))
+        else:
+            _init_attempt_worker(spec)
+
+    def _map(self, jobs):
+        if self.pool is None:
+            return map(_attempt, jobs)
+        return self.pool.imap(_attempt, jobs)
+
+    def successes(self, task: str, failed: list[int]):
+        spec = self.spec
+        seed, kept = spec.seed, 0
+        while kept < spec.demos_per_task:
+            need = spec.demos_per_task - kept
+            block = need + max(2, need // 8) if self.pool is not None else 1
+            stop = min(seed + block, spec.seed + spec.max_attempts)
+            if seed >= stop:
+                raise RuntimeError(
+                    f"{task}: the expert failed {len(failed)} of {seed - spec.seed} attempts; "
+                    "lower collect.noise or raise collect.max_steps"
+                )
+            for demo, s, seconds in self._map([(task, k) for k in range(seed, stop)]):
+                if kept == spec.demos_per_task:
+                    continue  # surplus successes of the last block are not used
+                if demo is None:
+                    failed.append(s)
+                    continue
+                kept += 1
+                yield demo, seconds
+            seed = stop
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.close()
+            self.pool.join()
+        for env in _WORKER.get("envs", {}).values():
+            close_env(env)
+        _WORKER.pop("envs", None)

@@ -1,9 +1,16 @@
 """Configurations of the Meta-World harness: what is collected, trained, evaluated and run.
 
-Two named configurations ship: ``default`` (the published run; sized to finish within
-90 minutes on a 2-core CPU machine) and ``smoke`` (one task, a few hundred steps, a few
-episodes; checks the pipeline end to end in CI, not the result). Every field can be
-overridden from the command line or :meth:`BenchConfig.replace`.
+Named configurations: ``default`` (the first published run, 6 scripted demonstrations per
+task), ``smoke`` (one task, a few hundred steps, a few episodes; checks the pipeline end to
+end in CI, not the result), and the regime study of docs/results.md: ``rich`` (D1,
+teleoperation-like data, 4 tasks x 200 demonstrations, full-frame training sees < 2 epochs),
+``limited`` (D2, the same arms and steps on 6 demonstrations per task) and ``image`` (D3,
+D1 with the image-conditioned policy). Every field can be overridden from the command line
+or :meth:`BenchConfig.replace`.
+
+A variant is a library preset plus optional config overrides joined by ``+``
+(:func:`parse_variant`): ``full+gap8`` is preset ``full`` with ``pruning.max_gap: 8``,
+``full+kmin10`` sets ``pruning.k_min: 10``, and ``avi+tpi+pruning.k_min=3`` any field.
 
 A run is one (variant, retention ratio, warmup, optimiser steps, training seed) cell; its
 identity (:meth:`RunSpec.key`) plus the digests of the training and evaluation settings
@@ -15,8 +22,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
+
+import yaml
 
 FULL_FRAME = "full-frame"
 VARIANTS: tuple[str, ...] = (
@@ -29,6 +40,56 @@ VARIANTS: tuple[str, ...] = (
     "full",
 )
 """Table 5's rows: the full-frame baseline and the library's presets."""
+
+STUDY_VARIANTS: tuple[str, ...] = (FULL_FRAME, "random", "avi+tpi", "full", "full+gap8")
+"""The regime study's arms: full-frame, random, ``avi+tpi``, ``full``, ``full`` with gap
+filling (no gap longer than 8 frames)."""
+
+_SHORTHANDS = {"gap": ("pruning", "max_gap"), "kmin": ("pruning", "k_min")}
+
+
+def parse_variant(name: str) -> tuple[str, dict]:
+    """``(preset, overrides)`` of a variant name (see the module docstring).
+
+    ``full-frame`` is ``("full", {})`` (trained at ratio 1.0 only). Overrides are a
+    ``{"importance": {...}, "pruning": {...}}`` mapping for ``FrameSkipConfig.from_dict``.
+    Raises ValueError naming the token that is neither a preset, a shorthand (``gap<N>``,
+    ``kmin<N>``) nor ``section.field=value``.
+    """
+    from frameskip.config import PRESETS, FrameSkipConfig
+
+    if name == FULL_FRAME:
+        return "full", {}
+    presets = sorted(PRESETS, key=len, reverse=True)
+    base = next((p for p in presets if name == p or name.startswith(p + "+")), None)
+    if base is None:
+        raise ValueError(
+            f"variant {name!r} must start with a preset ({', '.join(PRESETS)}) or be {FULL_FRAME!r}"
+        )
+    overrides: dict[str, dict] = {}
+    for token in filter(None, name[len(base) :].split("+")):
+        match = re.fullmatch(r"([a-z]+)(\d+)", token)
+        if match and match.group(1) in _SHORTHANDS:
+            section, key = _SHORTHANDS[match.group(1)]
+            value: Any = int(match.group(2))
+        elif "=" in token and "." in token.split("=", 1)[0]:
+            path, raw = token.split("=", 1)
+            section, key = path.split(".", 1)
+            value = yaml.safe_load(raw)
+        else:
+            raise ValueError(
+                f"variant {name!r}: cannot read {token!r}; use gap<N>, kmin<N> or "
+                "section.field=value (e.g. full+pruning.max_gap=8)"
+            )
+        overrides.setdefault(section, {})[key] = value
+    FrameSkipConfig.from_dict({"preset": base, **overrides})  # unknown keys / values raise
+    return base, overrides
+
+
+def variant_slug(name: str) -> str:
+    """A file-name-safe form of a variant name (``full+gap8`` -> ``full_gap8``)."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name.replace("+", "_").replace("=", "-"))
+
 
 DEFAULT_TASKS: tuple[str, ...] = (
     "pick-place-v3",
@@ -64,6 +125,19 @@ class CollectSpec:
             (Poisson, seeded): the hand holds still (zero xyz, gripper held) for
             ``pause_len`` steps. 0 gives the plain scripted-expert regime.
         pause_len: (min, max) steps of one pause, inclusive.
+        slow_rate: expected slow segments per demonstration-second (80 steps; seeded): for
+            ``slow_len`` steps the expert's xyz command is scaled by a factor drawn from
+            ``slow_speed`` (a hesitant, slower approach), recorded as executed.
+        slow_len: (min, max) steps of one slow segment.
+        slow_speed: (min, max) speed factor of a slow segment.
+        jitter_rate: expected small corrective jitters per 80 steps (seeded): for
+            ``jitter_len`` steps the hand moves ``jitter_scale`` in a random xyz direction
+            for the first half and back for the second, the gripper held, then the expert
+            takes over again.
+        jitter_len: (min, max) steps of one jitter (even lengths return to the start).
+        jitter_scale: xyz command magnitude of a jitter.
+        video: record the camera (rendering every kept demonstration); the runner turns it
+            off when no arm needs images (no VAC from video, state-only policy).
         image_size: square camera resolution in pixels (64-128).
         camera: Meta-World camera; ``corner2`` rendered upright (both axes flipped).
         fps: dataset frame rate (Meta-World steps at 80 Hz: 5 MuJoCo steps of 2.5 ms).
@@ -79,6 +153,13 @@ class CollectSpec:
     tail: int = 10
     pause_rate: float = 0.0
     pause_len: tuple[int, int] = (5, 15)
+    slow_rate: float = 0.0
+    slow_len: tuple[int, int] = (10, 30)
+    slow_speed: tuple[float, float] = (0.25, 0.5)
+    jitter_rate: float = 0.0
+    jitter_len: tuple[int, int] = (2, 6)
+    jitter_scale: float = 0.3
+    video: bool = True
     image_size: int = 64
     camera: str = "corner2"
     fps: int = 80
@@ -91,18 +172,38 @@ class CollectSpec:
             raise ValueError("collect.demos_per_task must be >= 1")
         if not 16 <= self.image_size <= 256:
             raise ValueError("collect.image_size must be in [16, 256] pixels")
-        if self.noise < 0 or self.pause_rate < 0 or self.tail < 0:
-            raise ValueError("collect.noise, pause_rate and tail must be >= 0")
-        lo, hi = self.pause_len
-        if not 1 <= lo <= hi:
-            raise ValueError("collect.pause_len must be (min, max) with 1 <= min <= max")
+        rates = (self.noise, self.pause_rate, self.slow_rate, self.jitter_rate, self.tail)
+        if min(rates) < 0:
+            raise ValueError("collect.noise, pause_rate, slow_rate, jitter_rate, tail must be >= 0")
+        for name in ("pause_len", "slow_len", "jitter_len"):
+            lo, hi = getattr(self, name)
+            if not 1 <= lo <= hi:
+                raise ValueError(f"collect.{name} must be (min, max) with 1 <= min <= max")
+        lo, hi = self.slow_speed
+        if not 0 < lo <= hi <= 1:
+            raise ValueError("collect.slow_speed must be (min, max) with 0 < min <= max <= 1")
+        if not 0 < self.jitter_scale <= 1:
+            raise ValueError("collect.jitter_scale must be in (0, 1]")
+        if self.max_steps < 1:
+            raise ValueError("collect.max_steps must be >= 1")
         if not 0 < self.annotate_fraction <= 1:
             raise ValueError("collect.annotate_fraction must be in (0, 1]")
 
     @property
     def regime(self) -> str:
-        """``scripted`` or ``teleop-like`` (with pauses)."""
-        return "teleop-like" if self.pause_rate > 0 else "scripted"
+        """``scripted``, or ``teleop-like`` (pauses, slow segments or jitters)."""
+        teleop = self.pause_rate > 0 or self.slow_rate > 0 or self.jitter_rate > 0
+        return "teleop-like" if teleop else "scripted"
+
+    @property
+    def max_attempts(self) -> int:
+        """Attempts per task before collection gives up (failed ones are skipped)."""
+        return 20 * self.demos_per_task + 20
+
+    @property
+    def seed_range(self) -> range:
+        """Every variant seed a demonstration attempt may use (per task)."""
+        return range(self.seed, self.seed + self.max_attempts + 1)
 
 
 @dataclass(frozen=True)
@@ -111,7 +212,13 @@ class TrainSpec:
 
     Attributes:
         batch_size: frames per mini-batch (every variant, every step).
-        lr: AdamW peak learning rate; cosine decay to 10% over the run's steps.
+        lr: AdamW peak learning rate.
+        lr_schedule: ``cosine`` (decay to 10% over the run's steps) or ``constant`` (after
+            ``lr_warmup`` linear warmup steps), which makes a checkpoint's policy the same
+            as a run stopped there (success-versus-steps curves from one run).
+        lr_warmup: linear learning-rate warmup steps (``constant`` schedule).
+        policy: ``state`` (state + task) or ``image`` (a small CNN on the camera image plus
+            state + task; needs the video).
         weight_decay: AdamW weight decay.
         hidden, layers: width and depth of the velocity-field MLP (the observation encoder
             has two layers of the same width).
@@ -123,6 +230,9 @@ class TrainSpec:
 
     batch_size: int = 128
     lr: float = 1e-3
+    lr_schedule: str = "cosine"
+    lr_warmup: int = 0
+    policy: str = "state"
     weight_decay: float = 1e-4
     hidden: int = 256
     layers: int = 3
@@ -130,6 +240,16 @@ class TrainSpec:
     chunk: int = 8
     flow_steps: int = 10
     grad_clip: float = 1.0
+
+    def validate(self) -> None:
+        if self.lr_schedule not in ("cosine", "constant"):
+            raise ValueError(
+                f"train.lr_schedule must be cosine or constant, got {self.lr_schedule!r}"
+            )
+        if self.policy not in ("state", "image"):
+            raise ValueError(f"train.policy must be state or image, got {self.policy!r}")
+        if self.batch_size < 1 or self.lr <= 0 or self.lr_warmup < 0:
+            raise ValueError("train.batch_size must be >= 1, lr > 0 and lr_warmup >= 0")
 
 
 @dataclass(frozen=True)
@@ -166,8 +286,7 @@ class RunSpec:
     seed: int
 
     def __post_init__(self) -> None:
-        if self.variant not in VARIANTS:
-            raise ValueError(f"unknown variant {self.variant!r}; valid: {', '.join(VARIANTS)}")
+        parse_variant(self.variant)
         if self.variant == FULL_FRAME and self.ratio != 1.0:
             raise ValueError("the full-frame variant trains at ratio 1.0")
 
@@ -180,7 +299,7 @@ class RunSpec:
 
     @property
     def run_id(self) -> str:
-        name = self.variant.replace("+", "_")
+        name = variant_slug(self.variant)
         return f"{name}-r{self.ratio:g}-w{self.warmup}-s{self.steps}-seed{self.seed}"
 
     def key(self) -> dict:
@@ -192,7 +311,8 @@ class BenchConfig:
     """A full harness configuration (see the module docstring).
 
     Attributes:
-        variants: Table 5's rows (at ``pruned_ratio``).
+        variants: Table 5's rows (at ``pruned_ratio``): presets, optionally with overrides
+            (:func:`parse_variant`).
         pruned_ratio: retention ratio of the pruned mini-batches in Table 5.
         sweep_ratios: Table 3's rows (preset ``sweep_variant``; 1.0 is full-frame).
         budgets: optimiser-step budgets; Table 5 is run at each.
@@ -206,6 +326,10 @@ class BenchConfig:
         vac: VAC encoder passed to ``Cache.build`` for variants that use VAC
             (``pixels``, ``dinov2``, or None for uniform VAC).
         workers: runs trained in parallel (one torch thread each).
+        collect_workers: processes that simulate (and render) demonstrations in parallel
+            (the dataset does not depend on it).
+        checkpoints: evaluations per run, evenly spaced, the last at the budget: one run
+            gives a success-versus-steps curve (use ``train.lr_schedule="constant"``).
         cache_ratios: ratios every cache holds.
     """
 
@@ -228,15 +352,37 @@ class BenchConfig:
     tpi_prior: str = "gmm"
     vac: str | None = "pixels"
     workers: int = 2
+    collect_workers: int = 1
+    checkpoints: int = 1
     cache_ratios: tuple[float, ...] = (0.1, 0.2, 0.3, 0.5, 1.0)
 
     def __post_init__(self) -> None:
         self.collect.validate()
+        self.train.validate()
         for v in self.variants:
-            if v not in VARIANTS:
-                raise ValueError(f"unknown variant {v!r}; valid: {', '.join(VARIANTS)}")
-        if self.sweep_variant not in VARIANTS[1:]:
-            raise ValueError(f"sweep_variant must be a preset, got {self.sweep_variant!r}")
+            parse_variant(v)
+        if self.sweep_variant == FULL_FRAME:
+            raise ValueError("sweep_variant must be a preset, not full-frame")
+        parse_variant(self.sweep_variant)
+        if self.checkpoints < 1 or self.workers < 1 or self.collect_workers < 1:
+            raise ValueError("checkpoints, workers and collect_workers must be >= 1")
+        if not 0 < self.pruned_ratio < 1:
+            raise ValueError(f"pruned_ratio must be in (0, 1), got {self.pruned_ratio}")
+        if self.pruned_batches < 0 or self.full_batches < 0:
+            raise ValueError("pruned_batches and full_batches must be >= 0")
+        if self.pruned_batches + self.full_batches == 0:
+            raise ValueError("pruned_batches + full_batches must be >= 1")
+        demo_seeds = self.collect.seed_range
+        lo, hi = self.eval.seed, self.eval.seed + self.eval.episodes
+        if lo < demo_seeds.stop and demo_seeds.start < hi:
+            raise ValueError(
+                f"evaluation seeds {lo}..{hi - 1} overlap the demonstration seeds "
+                f"{demo_seeds.start}..{demo_seeds.stop - 1} (up to {self.collect.max_attempts} "
+                f"attempts per task): set eval.seed >= {demo_seeds.stop} or collect.seed "
+                f">= {hi}"
+            )
+        if self.train.policy == "image" and not self.collect.video:
+            raise ValueError("the image policy needs the video: collect.video must be true")
         if self.tpi_prior not in ("gmm", "gaussian"):
             raise ValueError("tpi_prior must be 'gmm' or 'gaussian'")
         if not self.seeds or not self.budgets:
@@ -249,6 +395,33 @@ class BenchConfig:
             raise ValueError(f"ratios {missing} are trained on but not in cache_ratios")
 
     # -- the plan ----------------------------------------------------------------------------
+    def needs_video(self) -> bool:
+        """Whether any arm needs the camera: VAC from video, or the image policy."""
+        from frameskip.config import FrameSkipConfig
+
+        if self.train.policy == "image":
+            return True
+        if self.vac is None or self.vac.startswith("column:"):
+            return False
+        names = [*self.variants, self.sweep_variant] if self.sweep_ratios else self.variants
+        for name in names:
+            base, over = parse_variant(name)
+            if name != FULL_FRAME:
+                cfg = FrameSkipConfig.from_dict({"preset": base, **over})
+                if cfg.importance.use_vac:
+                    return True
+        return False
+
+    def collect_spec(self) -> CollectSpec:
+        """The collection this configuration trains on: ``collect`` with the camera only
+        when an arm needs it."""
+        return dataclasses.replace(self.collect, video=self.collect.video and self.needs_video())
+
+    def checkpoint_steps(self, steps: int) -> tuple[int, ...]:
+        """Steps at which a run of ``steps`` is evaluated (evenly spaced, the last = steps)."""
+        n = self.checkpoints
+        return tuple(sorted({max(1, math.ceil(steps * (k + 1) / n)) for k in range(n)}))
+
     def warmup_steps(self, steps: int, fraction: float | None = None) -> int:
         return int(round(steps * (self.warmup_fraction if fraction is None else fraction)))
 
@@ -281,7 +454,7 @@ class BenchConfig:
 
     # -- identity ----------------------------------------------------------------------------
     def collect_key(self) -> dict:
-        return dataclasses.asdict(self.collect)
+        return dataclasses.asdict(self.collect_spec())
 
     def result_key(self) -> dict:
         """Settings that change a run's result besides its :class:`RunSpec` and the data."""
@@ -292,6 +465,7 @@ class BenchConfig:
             "full_batches": self.full_batches,
             "tpi_prior": self.tpi_prior,
             "vac": self.vac,
+            "checkpoints": self.checkpoints,
         }
 
     def to_dict(self) -> dict:
@@ -307,20 +481,76 @@ def _smoke() -> BenchConfig:
         collect=CollectSpec(tasks=("pick-place-v3",), demos_per_task=4, image_size=64),
         train=TrainSpec(batch_size=64, hidden=64, chunk=8, flow_steps=4),
         eval=EvalSpec(episodes=5, horizon=100, n_envs=5),
-        variants=(FULL_FRAME, "random", "avi+vac", "full"),
+        variants=(FULL_FRAME, "random", "avi+vac", "full", "full+gap8"),
         budgets=(200,),
         sweep_budgets=(200,),
         sweep_ratios=(0.2, 0.5, 1.0),
         seeds=(0, 1),
         workers=1,
+        checkpoints=2,
     )
 
 
-CONFIGS: dict[str, BenchConfig] = {"default": BenchConfig(), "smoke": _smoke()}
+TELEOP_LIKE = CollectSpec(
+    demos_per_task=200,
+    noise=0.1,
+    pause_rate=1.0,
+    slow_rate=1.0,
+    jitter_rate=1.5,
+    max_steps=250,
+)
+"""D1's collection: scripted experts made teleoperation-like (pauses, slow segments,
+corrective jitters), 200 demonstrations per task."""
+
+
+def _rich() -> BenchConfig:
+    """D1, data-rich: full-frame training sees < 2 epochs of ~100k+ frames."""
+    return BenchConfig(
+        name="rich",
+        collect=TELEOP_LIKE,
+        train=TrainSpec(lr_schedule="constant", lr_warmup=100),
+        eval=EvalSpec(episodes=16, seed=100_000, horizon=200, horizon_factor=0.0, n_envs=8),
+        variants=STUDY_VARIANTS,
+        vac=None,
+        budgets=(1500,),
+        checkpoints=3,
+        warmup_fraction=0.1,
+        sweep_ratios=(),
+        sweep_budgets=(),
+        seeds=tuple(range(8)),
+        workers=1,
+        collect_workers=2,
+    )
+
+
+def _limited() -> BenchConfig:
+    """D2, data-limited contrast: D1's arms, steps and evaluation on 6 demonstrations per
+    task (the first 6 of D1's seeds, so the same demonstrations D1 starts with)."""
+    rich = _rich()
+    return rich.replace(name="limited", collect=dataclasses.replace(rich.collect, demos_per_task=6))
+
+
+def _image() -> BenchConfig:
+    """D3: D1 with the image-conditioned policy (the camera is recorded)."""
+    rich = _rich()
+    return rich.replace(
+        name="image",
+        collect=dataclasses.replace(rich.collect, video=True),
+        train=dataclasses.replace(rich.train, policy="image"),
+    )
+
+
+CONFIGS: dict[str, BenchConfig] = {
+    "default": BenchConfig(),
+    "smoke": _smoke(),
+    "rich": _rich(),
+    "limited": _limited(),
+    "image": _image(),
+}
 
 
 def get_config(name: str) -> BenchConfig:
-    """A named configuration: ``default`` or ``smoke``."""
+    """A named configuration (``default``, ``smoke``, ``rich``, ``limited``, ``image``)."""
     if name not in CONFIGS:
         raise ValueError(f"unknown bench config {name!r}; valid: {', '.join(CONFIGS)}")
     return CONFIGS[name]

@@ -1,7 +1,7 @@
 """Training data: the collected LeRobot dataset's arrays as tensors, served through FrameSkip.
 
-The policy is state-only, so no video is decoded: the state, action, episode and task
-columns are read once from the dataset's parquet files (pyarrow) into tensors.
+The state, action, episode and task columns are read once from the dataset's parquet files
+(pyarrow) into tensors; the camera video is decoded (PyAV) only for the image policy.
 :class:`ChunkDataset` is a map-style dataset of (state, task id, action chunk) that reports
 its episodes through the ``frameskip_episodes()`` protocol, and
 :class:`BatchedFrameSkipDataset` is :class:`frameskip.training.FrameSkipDataset` with a
@@ -32,6 +32,7 @@ class DemoArrays:
         task_ids: (N,) int64 index into ``tasks``.
         episode_ids, starts, lengths: (E,) int64 episode index, first row, frame count.
         tasks: the harness's task names, in task-id order.
+        images: (N, H, W, 3) uint8 camera frames (image policy), or None.
     """
 
     states: np.ndarray
@@ -41,15 +42,42 @@ class DemoArrays:
     starts: np.ndarray
     lengths: np.ndarray
     tasks: tuple[str, ...]
+    images: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:
         return int(self.states.shape[0])
 
 
-def load_arrays(root: str | Path, tasks: Sequence[str]) -> DemoArrays:
+def decode_video_frames(root: str | Path, key: str, expected: int) -> np.ndarray:
+    """Every frame of a LeRobot v3.0 dataset's video ``key``, in global-index order.
+
+    v3.0 appends episodes to ``videos/<key>/chunk-*/file-*.mp4`` in episode order, so the
+    files' frames, read in (chunk, file) order, are the dataset's frames. Returns
+    (expected, H, W, 3) uint8; raises ValueError when the count differs.
+    """
+    import av
+
+    root = Path(root)
+    files = sorted((root / "videos" / key).glob("chunk-*/file-*.mp4"))
+    if not files:
+        raise FileNotFoundError(f"{root}: no videos/{key}/chunk-*/file-*.mp4 files")
+    frames: list[np.ndarray] = []
+    for path in files:
+        with av.open(str(path)) as container:
+            for frame in container.decode(video=0):
+                frames.append(frame.to_ndarray(format="rgb24"))
+    if len(frames) != expected:
+        raise ValueError(
+            f"{root}: video {key!r} has {len(frames)} frames, the dataset {expected} rows"
+        )
+    return np.stack(frames)
+
+
+def load_arrays(root: str | Path, tasks: Sequence[str], camera: str | None = None) -> DemoArrays:
     """Read ``observation.state``, ``action``, ``episode_index``, ``frame_index`` and
-    ``task_index`` of a LeRobot v3.0 dataset; map its task strings to ``tasks``."""
+    ``task_index`` of a LeRobot v3.0 dataset; map its task strings to ``tasks``. With
+    ``camera`` (a video key) also decode its frames into ``images``."""
     import pyarrow.dataset as pads
     import pyarrow.parquet as pq
 
@@ -96,6 +124,7 @@ def load_arrays(root: str | Path, tasks: Sequence[str]) -> DemoArrays:
         starts=starts,
         lengths=lengths,
         tasks=tuple(tasks),
+        images=decode_video_frames(root, camera, episodes.size) if camera else None,
     )
 
 
@@ -115,7 +144,8 @@ class ChunkDataset:
     """Map-style dataset of (state, task, action chunk) tensors with the episode protocol.
 
     Item ``i``: ``{"state": (S,) float32, "task": () int64, "actions": (H, D) float32,
-    "action_pad": (H,) bool}``; :meth:`batch` gives the same keys stacked for many rows.
+    "action_pad": (H,) bool}`` (and ``"image": (H, W, 3) uint8`` when frames are loaded);
+    :meth:`batch` gives the same keys stacked for many rows.
     """
 
     def __init__(self, arrays: DemoArrays, chunk: int) -> None:
@@ -128,6 +158,7 @@ class ChunkDataset:
         self.tasks = torch.from_numpy(arrays.task_ids)
         self.chunks = torch.from_numpy(arrays.actions[index])  # (N, H, D)
         self.pad = torch.from_numpy(pad)
+        self.images = None if arrays.images is None else torch.from_numpy(arrays.images)
 
     def __len__(self) -> int:
         return self.arrays.num_frames
@@ -140,23 +171,29 @@ class ChunkDataset:
 
     def __getitem__(self, i: int) -> dict:
         i = int(i)
-        return {
+        item = {
             "state": self.states[i],
             "task": self.tasks[i],
             "actions": self.chunks[i],
             "action_pad": self.pad[i],
         }
+        if self.images is not None:
+            item["image"] = self.images[i]
+        return item
 
     def batch(self, rows) -> dict:
         import torch
 
         rows = torch.as_tensor(np.asarray(rows, dtype=np.int64))
-        return {
+        out = {
             "state": self.states[rows],
             "task": self.tasks[rows],
             "actions": self.chunks[rows],
             "action_pad": self.pad[rows],
         }
+        if self.images is not None:
+            out["image"] = self.images[rows]
+        return out
 
 
 def passthrough(batch):

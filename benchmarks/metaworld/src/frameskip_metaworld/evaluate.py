@@ -24,7 +24,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from frameskip_metaworld.config import EvalSpec
-from frameskip_metaworld.sim import close_env, make_env, reset_variant
+from frameskip_metaworld.sim import close_env, make_env, render_upright, reset_variant
 
 logger = logging.getLogger(__name__)
 
@@ -44,15 +44,22 @@ def task_horizons(spec: EvalSpec, episodes: Sequence[dict]) -> dict[str, int]:
 
 
 class EnvPool:
-    """Environments per task, created once and reused (construction costs ~0.4 s each)."""
+    """Environments per task, created once and reused (construction costs ~0.4 s each).
 
-    def __init__(self) -> None:
+    ``image_size > 0`` gives environments with an offscreen camera (``camera``), for the
+    image-conditioned policy."""
+
+    def __init__(self, image_size: int = 0, camera: str = "corner2") -> None:
         self._envs: dict[str, list] = {}
+        self.image_size, self.camera = int(image_size), camera
 
     def get(self, task: str, n: int) -> list:
         envs = self._envs.setdefault(task, [])
         while len(envs) < n:
-            env = make_env(task)
+            if self.image_size:
+                env = make_env(task, render=True, image_size=self.image_size, camera=self.camera)
+            else:
+                env = make_env(task)
             env.max_path_length = 10**9
             envs.append(env)
         return envs[:n]
@@ -80,7 +87,12 @@ def evaluate_task(
     import torch
 
     own_pool = pool is None
-    pool = pool or EnvPool()
+    image_size = int(getattr(policy, "image_size", 0))
+    pool = pool or EnvPool(image_size)
+    if image_size and pool.image_size != image_size:
+        raise ValueError(
+            f"the image policy needs {image_size} px cameras, the pool has {pool.image_size}"
+        )
     start = time.perf_counter()
     horizon = int(spec.horizon if horizon is None else horizon)
     seeds = [spec.seed + j for j in range(spec.episodes)]
@@ -109,7 +121,16 @@ def evaluate_task(
                     state = torch.zeros(spec.n_envs, obs.shape[1])
                     state[: len(group)] = torch.as_tensor(obs, dtype=torch.float32)
                     task_ids = torch.full((spec.n_envs,), int(task_id), dtype=torch.int64)
-                    acts = policy.sample(state, task_ids, noise, steps=flow_steps).numpy()
+                    image = None
+                    if image_size:
+                        image = torch.zeros(
+                            spec.n_envs, image_size, image_size, 3, dtype=torch.uint8
+                        )
+                        for i in live:
+                            image[i] = torch.from_numpy(render_upright(envs[i]))
+                    acts = policy.sample(
+                        state, task_ids, noise, steps=flow_steps, image=image
+                    ).numpy()
                     plan[live] = acts[live, :execute]
                 for i in live:
                     o, _, _, _, info = envs[i].step(plan[i, t % execute])

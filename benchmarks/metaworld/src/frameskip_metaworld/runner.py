@@ -28,7 +28,14 @@ from pathlib import Path
 
 from frameskip.fileio import write_json_atomic
 from frameskip_metaworld.collect import Collection, collect
-from frameskip_metaworld.config import FULL_FRAME, BenchConfig, RunSpec, digest
+from frameskip_metaworld.config import (
+    FULL_FRAME,
+    BenchConfig,
+    RunSpec,
+    digest,
+    parse_variant,
+    variant_slug,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -43,23 +50,38 @@ RUN_FORMAT = "frameskip-bench-run/1"
 
 
 def frameskip_config(variant: str, cfg: BenchConfig, seed: int = 0):
-    """The scoring configuration of a variant (full-frame uses ``full``'s cache at r = 1.0)."""
-    from frameskip.config import FrameSkipConfig, preset
+    """The scoring configuration of a variant: its preset, the GMM prior when the preset uses
+    TPI and ``cfg.tpi_prior`` is ``gmm``, the training seed for a random selection, then the
+    variant's own overrides (full-frame uses ``full``'s cache at r = 1.0)."""
+    from frameskip.config import FrameSkipConfig
 
-    name = "full" if variant == FULL_FRAME else variant
-    base = preset(name)
-    data: dict = {"preset": name}
+    name, overrides = parse_variant(variant)
+    base = FrameSkipConfig.from_dict({"preset": name, **overrides})
+    data: dict = {"preset": name, "importance": {}, "pruning": {}}
     if base.importance.use_tpi and cfg.tpi_prior == "gmm":
-        data["importance"] = {"tpi_prior": "gmm"}
+        data["importance"]["tpi_prior"] = "gmm"
     if base.pruning.selection == "random":
-        data["pruning"] = {"seed": int(seed)}
+        data["pruning"]["seed"] = int(seed)
+    for section, values in overrides.items():
+        data[section].update(values)
     return FrameSkipConfig.from_dict(data)
 
 
+def uses_seed(variant: str) -> bool:
+    """Whether a variant's selection depends on the training seed (random selection)."""
+    from frameskip.config import FrameSkipConfig
+
+    name, overrides = parse_variant(variant)
+    return FrameSkipConfig.from_dict({"preset": name, **overrides}).pruning.selection == "random"
+
+
 def cache_name(variant: str, seed: int) -> str:
+    """Directory of a variant's cache: one per variant (``full+gap8`` -> ``full_gap8``), one
+    per training seed for random selections (``random-seed3``)."""
     if variant == FULL_FRAME:
         return "full"
-    return f"random-seed{seed}" if variant == "random" else variant.replace("+", "_")
+    slug = variant_slug(variant)
+    return f"{slug}-seed{seed}" if uses_seed(variant) else slug
 
 
 def build_cache(dataset: Path, fs_config, *, ratios, out: Path, annotations, vac: str | None):
@@ -129,6 +151,7 @@ class Job:
     path: str
     regime: str
     horizons: dict
+    camera: str | None = None
 
 
 _MEMO: dict = {}
@@ -172,26 +195,55 @@ def execute(job: Job) -> dict:
 
     cfg, spec = job.config, job.spec
     tasks = tuple(cfg.collect.tasks)
-    arrays = _memo(("arrays", job.dataset, tasks), lambda: load_arrays(job.dataset, tasks))
+    image = cfg.train.policy == "image"
+    camera = job.camera if image else None
+    arrays = _memo(
+        ("arrays", job.dataset, tasks, camera), lambda: load_arrays(job.dataset, tasks, camera)
+    )
     base = _memo(
-        ("base", job.dataset, tasks, cfg.train.chunk),
+        ("base", job.dataset, tasks, cfg.train.chunk, camera),
         lambda: ChunkDataset(arrays, cfg.train.chunk),
     )
-    pool = _memo("pool", EnvPool)
+    size = cfg.collect.image_size if image else 0
+    pool = _memo(("pool", size), lambda: EnvPool(size, cfg.collect.camera))
     cache = Cache.load(job.cache)
     schedule = schedule_of(spec, cfg)
     start = time.perf_counter()
+    curve: list[dict] = []
+
+    def evaluate_checkpoint(step: int, policy) -> None:
+        t0 = time.perf_counter()
+        eps = evaluate(
+            policy,
+            tasks,
+            cfg.eval,
+            flow_steps=cfg.train.flow_steps,
+            pool=pool,
+            horizons=job.horizons,
+        )
+        rates = {t: sum(e["success"]) / len(e["success"]) for t, e in eps.items()}
+        curve.append(
+            {
+                "step": step,
+                "success": rates,
+                "mean_success": sum(rates.values()) / len(rates),
+                "episodes": eps,
+                "seconds": time.perf_counter() - t0,
+            }
+        )
+
     policy, log = train_policy(
-        arrays, cache, schedule, cfg.train, steps=spec.steps, seed=spec.seed, base=base
+        arrays,
+        cache,
+        schedule,
+        cfg.train,
+        steps=spec.steps,
+        seed=spec.seed,
+        base=base,
+        checkpoints=cfg.checkpoint_steps(spec.steps),
+        on_checkpoint=evaluate_checkpoint,
     )
-    episodes = evaluate(
-        policy,
-        tasks,
-        cfg.eval,
-        flow_steps=cfg.train.flow_steps,
-        pool=pool,
-        horizons=job.horizons,
-    )
+    episodes = curve[-1]["episodes"]
     success = {t: sum(e["success"]) / len(e["success"]) for t, e in episodes.items()}
     record = {
         "format": RUN_FORMAT,
@@ -204,8 +256,10 @@ def execute(job: Job) -> dict:
         "success": success,
         "mean_success": sum(success.values()) / len(success),
         "episodes": episodes,
+        "checkpoints": [{k: v for k, v in c.items()} for c in curve],
         "train": log.to_dict(),
-        "eval_seconds": sum(e["seconds"] for e in episodes.values()),
+        "eval_seconds": sum(c["seconds"] for c in curve),
+        "policy": cfg.train.policy,
         "seconds": time.perf_counter() - start,
         "schedule": schedule.to_dict(),
         "cache": {
@@ -255,6 +309,23 @@ def is_done(path: Path, run_digest: str) -> bool:
 # -- the whole configuration ----------------------------------------------------------------------
 
 
+def check_seeds_disjoint(collection: Collection, cfg: BenchConfig) -> None:
+    """Refuse a collection whose demonstration seeds (kept or failed) include an
+    evaluation seed: the policy would be evaluated on variants it was trained on."""
+    used = {int(e["seed"]) for e in collection.episodes}
+    for row in collection.info.get("per_task", {}).values():
+        used.update(int(s) for s in row.get("failed_seeds", []))
+    evaluation = set(range(cfg.eval.seed, cfg.eval.seed + cfg.eval.episodes))
+    overlap = sorted(used & evaluation)
+    if overlap:
+        last = cfg.eval.seed + cfg.eval.episodes - 1
+        raise ValueError(
+            f"{collection.root}: demonstration seeds {overlap[:5]} (of {len(overlap)}) are also "
+            f"evaluation seeds ({cfg.eval.seed}..{last}); move eval.seed past the "
+            "demonstrations' seeds"
+        )
+
+
 @dataclass
 class BenchPlan:
     """The collection, caches and jobs of a configuration (nothing trained yet)."""
@@ -275,7 +346,13 @@ def plan(
     from frameskip.annotations import load_annotations
 
     out = Path(out)
-    collection = collect(cfg.collect, out / DATA_DIR, progress=collect_progress)
+    collection = collect(
+        cfg.collect_spec(),
+        out / DATA_DIR,
+        progress=collect_progress,
+        workers=cfg.collect_workers,
+    )
+    check_seeds_disjoint(collection, cfg)
     annotations = load_annotations(collection.annotations)
     runs = cfg.runs()
     built: dict[str, tuple] = {}
@@ -316,6 +393,7 @@ def plan(
                 path=str(path),
                 regime=cfg.collect.regime,
                 horizons=horizons,
+                camera=collection.info.get("camera_key"),
             )
         )
     # Seed-major order: an interrupted run leaves whole seeds; longer budgets first.

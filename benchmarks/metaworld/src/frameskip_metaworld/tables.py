@@ -3,8 +3,16 @@
 * Table 5 (per step budget): variants x tasks at the pruned ratio; each cell is the mean
   success rate over training seeds with a 95% Student-t interval over seeds (each seed's
   rate is over the task's evaluation episodes). ``Avg`` averages the tasks per seed first.
-  ``delta`` is Avg minus the full-frame Avg with a 95% two-level bootstrap interval
+  All arms share initialisation and sampler seeds and evaluation episodes, so the primary
+  comparison is **paired** (``paired``): the per-seed difference of Avg to full-frame, with
+  a 95% Student-t interval over seeds and a 95% paired bootstrap (seeds resampled jointly
+  for both arms, then the same episodes for both). ``delta`` is the unpaired one beside it
   (seeds resampled within each arm, then episodes within each seed and task).
+* Curves (per step budget): the same arms evaluated at every checkpoint of one run each:
+  mean and t-interval per checkpoint, the paired difference to full-frame per checkpoint,
+  and the steps each arm needs to reach full-frame's final success (linear between
+  checkpoints; with a paired bootstrap over seeds), plus each arm's data exposure (epochs
+  over the full data, passes over each retained frame).
 * Table 3 (per sweep budget): retention ratios of the sweep variant x tasks (1.0 is the
   full-frame run).
 * Warmup table (optional): warmup lengths of the sweep variant at the pruned ratio.
@@ -85,6 +93,66 @@ def bootstrap_delta(
     return {"mean": point, "lo": float(lo), "hi": float(hi)}
 
 
+def paired_delta(
+    arm: dict[int, np.ndarray],
+    baseline: dict[int, np.ndarray],
+    reps: int = BOOTSTRAP,
+    seed: int = 0,
+) -> dict | None:
+    """Paired difference of task-averaged success (arm - baseline) over the common seeds.
+
+    Each argument maps a training seed to its (tasks, episodes) bool array of the *same*
+    evaluation episodes. Returns the mean per-seed difference, its 95% Student-t interval
+    over seeds (``t_lo``, ``t_hi``; None with one seed), the 95% paired bootstrap interval
+    (``boot_lo``, ``boot_hi``: seeds drawn jointly for both arms, then episodes drawn
+    jointly within each seed and task) and the per-seed differences. None without a
+    common seed.
+    """
+    seeds = sorted(set(arm) & set(baseline))
+    if not seeds:
+        return None
+    a = np.stack([np.asarray(arm[k], dtype=np.float64) for k in seeds])
+    b = np.stack([np.asarray(baseline[k], dtype=np.float64) for k in seeds])
+    if a.shape != b.shape:
+        raise ValueError(f"paired arms need the same episodes: {a.shape} vs {b.shape}")
+    diff = a - b  # (S, T, E)
+    per_seed = diff.mean(axis=(1, 2))
+    stat = seed_interval(per_seed)
+    rng = np.random.default_rng(seed)
+    n_seeds, n_tasks, n_eps = diff.shape
+    pick_seeds = rng.integers(0, n_seeds, size=(reps, n_seeds))
+    pick_eps = rng.integers(0, n_eps, size=(reps, n_seeds, n_tasks, n_eps))
+    draws = diff[
+        pick_seeds[:, :, None, None], np.arange(n_tasks)[None, None, :, None], pick_eps
+    ].mean(axis=(1, 2, 3))
+    lo, hi = np.quantile(draws, [0.025, 0.975])
+    return {
+        "mean": float(per_seed.mean()),
+        "t_lo": stat["lo"],
+        "t_hi": stat["hi"],
+        "t_half": stat["half"],
+        "boot_lo": float(lo),
+        "boot_hi": float(hi),
+        "n_seeds": n_seeds,
+        "seeds": seeds,
+        "per_seed": [float(x) for x in per_seed],
+    }
+
+
+def steps_to_reach(steps: Sequence[int], curve: Sequence[float], target: float) -> dict:
+    """First step at which ``curve`` (success per checkpoint) reaches ``target``, linear
+    between checkpoints. ``upper_bound`` is True when the first checkpoint already reaches
+    it (the crossing is at or before it); ``step`` is None when it is never reached."""
+    for i, (step, value) in enumerate(zip(steps, curve)):
+        if value >= target - 1e-12:
+            if i == 0:
+                return {"step": float(step), "upper_bound": True, "reached": True}
+            s0, v0 = steps[i - 1], curve[i - 1]
+            frac = (target - v0) / (value - v0) if value > v0 else 1.0
+            return {"step": float(s0 + frac * (step - s0)), "upper_bound": False, "reached": True}
+    return {"step": None, "upper_bound": False, "reached": False}
+
+
 # -- assembling -----------------------------------------------------------------------------------
 
 
@@ -105,6 +173,7 @@ def _arm(index: dict, specs: Sequence[RunSpec], tasks: Sequence[str]) -> dict:
     avg = seed_interval([float(np.mean([r["success"][t] for t in tasks])) for r in runs])
     episodes = [np.array([r["episodes"][t]["success"] for t in tasks], dtype=bool) for r in runs]
     return {
+        "_by_seed": {int(r["spec"]["seed"]): e for r, e in zip(runs, episodes)},
         "cells": cells,
         "avg": avg,
         "seeds": [r["spec"]["seed"] for r in runs],
@@ -114,15 +183,17 @@ def _arm(index: dict, specs: Sequence[RunSpec], tasks: Sequence[str]) -> dict:
     }
 
 
-def _add_delta(rows: list[dict], baseline_key: str, key: str) -> None:
+def _add_delta(rows: list[dict], baseline_key, key: str) -> None:
     base = next((r for r in rows if r[key] == baseline_key), None)
     for row in rows:
         if base is None or not row["_episodes"] or not base["_episodes"] or row is base:
-            row["delta"] = None
+            row["delta"] = row["paired"] = None
         else:
             row["delta"] = bootstrap_delta(row["_episodes"], base["_episodes"])
+            row["paired"] = paired_delta(row["_by_seed"], base["_by_seed"])
     for row in rows:
         row.pop("_episodes", None)
+        row.pop("_by_seed", None)
 
 
 def build_tables(cfg: BenchConfig, records: Sequence[dict], digests=None) -> dict:
@@ -185,10 +256,151 @@ def build_tables(cfg: BenchConfig, records: Sequence[dict], digests=None) -> dic
                 rows.append({"warmup": w, "warmup_fraction": frac, **_arm(index, specs, tasks)})
             for row in rows:
                 row.pop("_episodes", None)
+                row.pop("_by_seed", None)
             warm.append(
                 {"steps": steps, "variant": cfg.sweep_variant, "seeds": list(seeds), "rows": rows}
             )
     out["warmup"] = warm
+    out["curves"] = build_curves(cfg, index)
+    return out
+
+
+def _checkpoints_of(record: dict) -> list[dict]:
+    """A run's evaluations per checkpoint (a run without them: one, at its budget)."""
+    if record.get("checkpoints"):
+        return record["checkpoints"]
+    return [{"step": record["spec"]["steps"], "episodes": record["episodes"]}]
+
+
+def _exposure(runs: Sequence[dict], ratio: float, batch_size: int) -> dict:
+    """How much each arm saw: samples over the full data and passes over retained frames."""
+    if not runs or "train" not in runs[0]:
+        return {}
+    r = runs[0]
+    frames = int(r["train"]["frames_total"])
+    steps = int(r["train"]["steps"])
+    ratio_steps = r["train"]["ratio_steps"]
+    pruned_steps = int(ratio_steps.get(f"{ratio:g}", 0))
+    kept = (r.get("cache") or {}).get("achieved") or {}
+    kept_frames = kept.get("kept_frames")
+    batch = min(batch_size, frames)
+    out = {
+        "frames": frames,
+        "steps": steps,
+        "batch_size": batch,
+        "samples": steps * batch,
+        "epochs_of_data": steps * batch / frames,
+        "full_frame_steps": int(ratio_steps.get("1", 0)),
+        "pruned_steps": pruned_steps,
+        "distinct_frames_seen": float(
+            np.mean([sum(x["train"]["distinct_frames"].values()) for x in runs])
+        )
+        if r["train"].get("distinct_frames")
+        else None,
+    }
+    if pruned_steps and kept_frames:
+        out["retained_frames"] = int(kept_frames)
+        out["passes_per_retained_frame"] = pruned_steps * batch / int(kept_frames)
+    return out
+
+
+def build_curves(cfg: BenchConfig, index: dict[str, dict], reps: int = 2000) -> list[dict]:
+    """Success-versus-steps curves of Table 5's arms, one entry per budget (see the module
+    docstring)."""
+    tasks = list(cfg.collect.tasks)
+    out = []
+    for steps in cfg.budgets:
+        warmup = cfg.warmup_steps(steps)
+        seeds = cfg.seeds_for(steps)
+        marks = list(cfg.checkpoint_steps(steps))
+        arms: dict[str, dict] = {}
+        for variant in cfg.variants:
+            specs = [RunSpec.make(variant, cfg.pruned_ratio, warmup, steps, s) for s in seeds]
+            runs = [index[s.run_id] for s in specs if s.run_id in index]
+            by_step: dict[int, dict[int, np.ndarray]] = {m: {} for m in marks}
+            for run in runs:
+                for c in _checkpoints_of(run):
+                    if int(c["step"]) in by_step:
+                        arr = np.array([c["episodes"][t]["success"] for t in tasks], dtype=bool)
+                        by_step[int(c["step"])][int(run["spec"]["seed"])] = arr
+            stats = [seed_interval([a.mean() for a in by_step[m].values()]) for m in marks]
+            arms[variant] = {
+                "seeds": sorted({int(r["spec"]["seed"]) for r in runs}),
+                "mean": [st["mean"] for st in stats],
+                "lo": [st["lo"] for st in stats],
+                "hi": [st["hi"] for st in stats],
+                "n_seeds": [st["n_seeds"] for st in stats],
+                "exposure": _exposure(
+                    runs, 1.0 if variant == FULL_FRAME else cfg.pruned_ratio, cfg.train.batch_size
+                ),
+                "_by_step": by_step,
+            }
+        base = arms.get(FULL_FRAME)
+        target = None
+        if base and base["n_seeds"][-1]:
+            target = base["mean"][-1]
+        for variant, arm in arms.items():
+            if base is None or variant == FULL_FRAME:
+                arm["paired"] = arm["unpaired"] = None
+            else:
+                arm["paired"] = [
+                    paired_delta(arm["_by_step"][m], base["_by_step"][m]) for m in marks
+                ]
+                arm["unpaired"] = [
+                    bootstrap_delta(
+                        list(arm["_by_step"][m].values()), list(base["_by_step"][m].values())
+                    )
+                    if arm["_by_step"][m] and base["_by_step"][m]
+                    else None
+                    for m in marks
+                ]
+            if target is not None and all(arm["n_seeds"]):
+                arm["reach"] = steps_to_reach(marks, arm["mean"], target)
+                if arm["reach"]["step"] is not None:
+                    arm["reach"]["compute_saved"] = 1.0 - arm["reach"]["step"] / steps
+                arm["reach"]["bootstrap"] = _reach_bootstrap(
+                    marks, arm["_by_step"], base["_by_step"], reps
+                )
+            else:
+                arm["reach"] = None
+        for arm in arms.values():
+            arm.pop("_by_step")
+        out.append(
+            {
+                "steps": steps,
+                "ratio": cfg.pruned_ratio,
+                "warmup": warmup,
+                "checkpoints": marks,
+                "seeds": list(seeds),
+                "target": target,
+                "lr_schedule": cfg.train.lr_schedule,
+                "lr_warmup": cfg.train.lr_warmup,
+                "arms": arms,
+            }
+        )
+    return out
+
+
+def _reach_bootstrap(marks, arm_by_step, base_by_step, reps: int, seed: int = 0) -> dict | None:
+    """Paired bootstrap over seeds of :func:`steps_to_reach` (the target re-drawn with
+    the same seeds): share of draws that reach it and the 2.5/50/97.5% step quantiles of
+    those that do."""
+    seeds = sorted(set.intersection(*(set(arm_by_step[m]) & set(base_by_step[m]) for m in marks)))
+    if len(seeds) < 2:
+        return None
+    arm = np.array([[arm_by_step[m][k].mean() for m in marks] for k in seeds])  # (S, C)
+    base = np.array([[base_by_step[m][k].mean() for m in marks] for k in seeds])
+    rng = np.random.default_rng(seed)
+    found = []
+    for _ in range(reps):
+        pick = rng.integers(0, len(seeds), size=len(seeds))
+        res = steps_to_reach(marks, arm[pick].mean(0).tolist(), float(base[pick, -1].mean()))
+        found.append(res["step"])
+    steps = np.array([x for x in found if x is not None], dtype=np.float64)
+    out = {"reached_share": steps.size / reps, "reps": reps}
+    if steps.size:
+        lo, mid, hi = np.quantile(steps, [0.025, 0.5, 0.975])
+        out.update({"lo": float(lo), "median": float(mid), "hi": float(hi)})
     return out
 
 
@@ -294,17 +506,168 @@ def _delta(delta: dict | None) -> str:
     return f"{delta['mean']:+.2f} [{delta['lo']:+.2f}, {delta['hi']:+.2f}]"
 
 
+def _paired(p: dict | None, kind: str = "t") -> str:
+    if not p:
+        return "—"
+    lo, hi = (p["t_lo"], p["t_hi"]) if kind == "t" else (p["boot_lo"], p["boot_hi"])
+    if lo is None:
+        return f"{p['mean']:+.3f}"
+    return f"{p['mean']:+.3f} [{lo:+.3f}, {hi:+.3f}]"
+
+
 def _table(head: str, rows: list[dict], key: str, tasks: list[str], fmt) -> list[str]:
     lines = [
-        f"| {head} | " + " | ".join(_short(t) for t in tasks) + " | Avg | Δ Avg (95% bootstrap) |",
-        "|---" * (len(tasks) + 3) + "|",
+        f"| {head} | "
+        + " | ".join(_short(t) for t in tasks)
+        + " | Avg | Δ paired (95% t) | Δ paired (95% bootstrap) | Δ unpaired (95% bootstrap) |",
+        "|---" * (len(tasks) + 5) + "|",
     ]
     for row in rows:
         cells = " | ".join(_cell(row["cells"][t]) for t in tasks)
+        paired = row.get("paired")
         lines.append(
-            f"| {fmt(row[key])} | {cells} | **{_cell(row['avg'])}** | {_delta(row.get('delta'))} |"
+            f"| {fmt(row[key])} | {cells} | **{_cell(row['avg'])}** | {_paired(paired)} | "
+            f"{_paired(paired, 'boot')} | {_delta(row.get('delta'))} |"
         )
     return lines
+
+
+def curves_markdown(curves: list[dict]) -> list[str]:
+    """Curves, paired differences per checkpoint, steps to reach full-frame, exposure."""
+    lines: list[str] = []
+    for cv in curves:
+        marks = cv["checkpoints"]
+        arms = cv["arms"]
+        n = max((max(a["n_seeds"]) for a in arms.values() if a["n_seeds"]), default=0)
+        lines += [
+            f"**Success versus steps ({cv['steps']} steps, warmup {cv['warmup']}, r = "
+            f"{cv['ratio']:g}, learning rate {cv['lr_schedule']}"
+            + (f" after {cv['lr_warmup']} warmup steps" if cv["lr_warmup"] else "")
+            + f", up to {n} seeds).** Task-averaged success, mean ± 95% t half-width over seeds.",
+            "",
+            "| arm | " + " | ".join(f"step {m}" for m in marks) + " |",
+            "|---" * (len(marks) + 1) + "|",
+        ]
+        for name, arm in arms.items():
+            cells = []
+            for mean, lo, hi, k in zip(arm["mean"], arm["lo"], arm["hi"], arm["n_seeds"]):
+                stat = {"mean": mean, "half": None if lo is None else (hi - lo) / 2, "n_seeds": k}
+                cells.append(_cell(stat))
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines += [
+            "",
+            "Paired difference to full-frame per checkpoint: mean of the per-seed differences "
+            "[95% t-interval] / [95% paired bootstrap].",
+            "",
+            "| arm | " + " | ".join(f"step {m}" for m in marks) + " |",
+            "|---" * (len(marks) + 1) + "|",
+        ]
+        for name, arm in arms.items():
+            if not arm.get("paired"):
+                continue
+            cells = []
+            for p in arm["paired"]:
+                if not p:
+                    cells.append("—")
+                elif p["t_lo"] is None:
+                    cells.append(f"{p['mean']:+.3f}")
+                else:
+                    cells.append(
+                        f"{p['mean']:+.3f} [{p['t_lo']:+.3f}, {p['t_hi']:+.3f}] / "
+                        f"[{p['boot_lo']:+.3f}, {p['boot_hi']:+.3f}]"
+                    )
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        target = cv.get("target")
+        lines += [
+            "",
+            "Steps to reach full-frame's final success"
+            + (f" ({target:.3f})" if target is not None else "")
+            + " (linear between checkpoints; ≤: already at the first checkpoint; bootstrap: "
+            "seeds resampled jointly for the arm and the target), and exposure: epochs over "
+            "the full data (samples / frames) and passes over each retained frame in pruned "
+            "batches.",
+            "",
+            "| arm | steps to reach | compute saved | bootstrap: reached / median [95%] | "
+            "epochs of data | passes per retained frame |",
+            "|---|---|---|---|---|---|",
+        ]
+        for name, arm in arms.items():
+            reach = arm.get("reach") or {}
+            if reach.get("step") is None:
+                at, saved = ("not reached" if reach else "—"), "—"
+            else:
+                at = ("≤ " if reach["upper_bound"] else "") + f"{reach['step']:.0f}"
+                saved = f"{reach['compute_saved']:.0%}"
+            boot = reach.get("bootstrap") if reach else None
+            if boot and "median" in boot:
+                b = (
+                    f"{boot['reached_share']:.0%} / {boot['median']:.0f} "
+                    f"[{boot['lo']:.0f}, {boot['hi']:.0f}]"
+                )
+            elif boot:
+                b = f"{boot['reached_share']:.0%} / —"
+            else:
+                b = "—"
+            exp = arm.get("exposure") or {}
+            epochs = f"{exp['epochs_of_data']:.2f}" if "epochs_of_data" in exp else "—"
+            passes = (
+                f"{exp['passes_per_retained_frame']:.2f}"
+                if "passes_per_retained_frame" in exp
+                else "—"
+            )
+            lines.append(f"| {name} | {at} | {saved} | {b} | {epochs} | {passes} |")
+        lines.append("")
+    return lines
+
+
+def plot_curves(curves: list[dict], path: str | Path, title: str | None = None) -> Path:
+    """PNG of the curves (mean and 95% t band per arm) and of the paired difference to
+    full-frame (mean and 95% t band), one row per budget."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    fig, axes = plt.subplots(len(curves), 2, figsize=(11, 4 * len(curves)), squeeze=False)
+    for row, cv in zip(axes, curves):
+        marks = np.asarray(cv["checkpoints"], dtype=float)
+        for name, arm in cv["arms"].items():
+            mean = np.asarray(arm["mean"], dtype=float)
+            (line,) = row[0].plot(marks, mean, marker="o", label=name)
+            if all(v is not None for v in arm["lo"]):
+                row[0].fill_between(marks, arm["lo"], arm["hi"], alpha=0.15, color=line.get_color())
+            paired = arm.get("paired")
+            if paired and all(p for p in paired):
+                d = np.array([p["mean"] for p in paired])
+                row[1].plot(marks, d, marker="o", label=name, color=line.get_color())
+                if all(p["t_lo"] is not None for p in paired):
+                    row[1].fill_between(
+                        marks,
+                        [p["t_lo"] for p in paired],
+                        [p["t_hi"] for p in paired],
+                        alpha=0.15,
+                        color=line.get_color(),
+                    )
+        if cv.get("target") is not None:
+            row[0].axhline(cv["target"], color="gray", lw=0.8, ls="--")
+        row[1].axhline(0.0, color="gray", lw=0.8)
+        for ax in row:
+            ax.axvline(cv["warmup"], color="gray", lw=0.6, ls=":")
+            ax.set_xlabel("optimiser steps")
+            ax.grid(alpha=0.3)
+        row[0].set_ylabel("success rate (task mean)")
+        row[1].set_ylabel("paired Δ vs full-frame")
+        row[0].set_title(f"{cv['steps']} steps: mean ± 95% t over seeds")
+        row[1].set_title("paired difference per seed: mean ± 95% t")
+        row[0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def to_markdown(tables: dict, analysis: dict | None = None) -> str:
@@ -316,9 +679,10 @@ def to_markdown(tables: dict, analysis: dict | None = None) -> str:
         n_seeds = len(t5["seeds"])
         lines += [
             f"**Table 5 — ablation at r = {t5['ratio']:g}, {t5['steps']} steps "
-            f"(warmup {t5['warmup']}, then 5 pruned : 1 full).** Success rate, mean ± 95% "
-            f"t-interval over {n_seeds} training seeds, {eps} episodes per task and seed; "
-            "Δ: Avg minus full-frame.",
+            f"(warmup {t5['warmup']}, then pruned and full batches).** Success rate, mean ± "
+            f"95% t-interval over {n_seeds} training seeds, {eps} episodes per task and seed; "
+            "Δ: Avg minus full-frame (paired: per-seed differences; unpaired: arms resampled "
+            "independently).",
             "",
             *_table("variant", t5["rows"], "variant", tasks, str),
             "",
@@ -339,6 +703,8 @@ def to_markdown(tables: dict, analysis: dict | None = None) -> str:
             *_table("warmup steps", tw["rows"], "warmup", tasks, str),
             "",
         ]
+    if tables.get("curves"):
+        lines += curves_markdown(tables["curves"])
     if analysis:
         lines += analysis_markdown(analysis)
     return "\n".join(lines).rstrip() + "\n"

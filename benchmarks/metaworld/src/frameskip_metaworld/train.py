@@ -14,7 +14,7 @@ import itertools
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,6 +71,8 @@ def build_policy(arrays: DemoArrays, spec: TrainSpec, seed: int):
     from frameskip_metaworld.policy import FlowPolicy
 
     torch.manual_seed(int(seed))
+    if spec.policy == "image" and arrays.images is None:
+        raise ValueError("the image policy needs the dataset's camera frames (none loaded)")
     return FlowPolicy(
         arrays.states.shape[1],
         arrays.actions.shape[1],
@@ -81,7 +83,17 @@ def build_policy(arrays: DemoArrays, spec: TrainSpec, seed: int):
         task_dim=spec.task_dim,
         state_stats=(arrays.states.mean(0), arrays.states.std(0)),
         action_stats=(arrays.actions.mean(0), arrays.actions.std(0)),
+        image_size=arrays.images.shape[1] if spec.policy == "image" else 0,
     )
+
+
+def lr_factor(step: int, steps: int, spec: TrainSpec) -> float:
+    """Learning-rate multiplier at ``step`` of a ``steps`` run: ``cosine`` decays from 1 to
+    0.1 over the run; ``constant`` ramps linearly over ``lr_warmup`` steps, then stays 1 (so
+    a checkpoint does not depend on the budget)."""
+    if spec.lr_schedule == "constant":
+        return min(1.0, (step + 1) / spec.lr_warmup) if spec.lr_warmup > 0 else 1.0
+    return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(step, steps) / max(steps, 1)))
 
 
 def train_policy(
@@ -94,8 +106,14 @@ def train_policy(
     seed: int,
     base: ChunkDataset | None = None,
     progress: Callable[[int, int], None] | None = None,
+    checkpoints: Sequence[int] = (),
+    on_checkpoint: Callable[[int, object], None] | None = None,
 ):
     """Train for exactly ``steps`` optimiser steps; returns ``(policy, TrainLog)``.
+
+    ``on_checkpoint(step, policy)`` is called (policy in eval mode) after each step listed
+    in ``checkpoints``; it must not touch the training generators (evaluation does not), so
+    the run continues exactly as without it.
 
     Args:
         arrays: the dataset's frames.  cache: the variant's ``frameskip.Cache``.
@@ -128,10 +146,8 @@ def train_policy(
     except (RuntimeError, TypeError):
         opt = torch.optim.AdamW(policy.parameters(), lr=spec.lr, weight_decay=spec.weight_decay)
 
-    def lr_factor(step: int) -> float:
-        return 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(step, steps) / max(steps, 1)))
-
-    lr_sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_factor)
+    lr_sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: lr_factor(k, steps, spec))
+    marks = {int(c) for c in checkpoints}
     noise_gen = torch.Generator().manual_seed(int(seed) + 7919)
     log = TrainLog(frames_total=len(dataset))
     seen: dict[float, set] = {}
@@ -146,7 +162,12 @@ def train_policy(
             if ratio != expected:
                 raise RuntimeError(f"step {step}: batch ratio {ratio} != schedule {expected}")
             loss = policy.loss(
-                batch["state"], batch["task"], batch["actions"], batch["action_pad"], noise_gen
+                batch["state"],
+                batch["task"],
+                batch["actions"],
+                batch["action_pad"],
+                noise_gen,
+                image=batch.get("image"),
             )
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -164,6 +185,10 @@ def train_policy(
             step += 1
             if progress:
                 progress(step, steps)
+            if on_checkpoint and step in marks:
+                policy.eval()
+                on_checkpoint(step, policy)
+                policy.train()
             if step >= steps:
                 break
         if step >= steps:
