@@ -28,9 +28,15 @@ def test_smoke_pipeline_end_to_end(smoke_run):
     expected = {"1": int((ratios == 1.0).sum()), "0.2": int((ratios == 0.2).sum())}
     assert pruned["train"]["ratio_steps"] == expected
     assert pruned["train"]["distinct_frames"]["0.2"] <= 0.25 * pruned["train"]["frames_total"]
-    assert "Table 5" in output and "Table 3" in output
-    for name in ("table5", "table3", "retention_analysis"):
+    assert "Table 5" in output and "Table 3" in output and "Success versus steps" in output
+    for name in ("table5", "table3", "curves", "retention_analysis"):
         assert (out / "tables" / f"{name}.json").is_file()
+    # one run, evaluated at each checkpoint on the same episodes
+    assert [c["step"] for c in pruned["checkpoints"]] == [100, 200]
+    assert pruned["episodes"] == pruned["checkpoints"][-1]["episodes"]
+    assert (out / "caches" / "full_gap8").is_dir()
+    gap = json.loads((out / "runs" / "full_gap8-r0.2-w40-s200-seed0.json").read_text())
+    assert gap["cache"]["config_hash"] != pruned["cache"]["config_hash"]
 
 
 def test_finished_runs_are_not_redone(smoke_run, monkeypatch):
@@ -63,6 +69,23 @@ def test_table_command(smoke_run, tmp_path):
     rows = table5["tables"][0]["rows"]
     assert [r["variant"] for r in rows] == list(get_config("smoke").variants)
     assert table5["meta"]["vac_encoders"]
+    arm = next(r for r in rows if r["variant"] == "random")  # runs no other test touches
+    assert arm["paired"]["n_seeds"] == 2 and len(arm["paired"]["per_seed"]) == 2
+    # the paired figure printed is the one in the JSON
+    assert f"{arm['paired']['mean']:+.3f}" in res.output
+    curves = json.loads((tmp_path / "curves.json").read_text())["tables"][0]
+    assert curves["checkpoints"] == [100, 200] and set(curves["arms"]) == set(rows_names(rows))
+    res = CliRunner().invoke(
+        bench,
+        ["table", "--config", "smoke", "--out", str(out), "--json-dir", str(tmp_path),
+         "--plot", str(tmp_path / "curves.png")],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "curves.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def rows_names(rows):
+    return [r["variant"] for r in rows]
 
 
 def test_cli_import_is_cheap():
