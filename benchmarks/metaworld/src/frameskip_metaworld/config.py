@@ -509,7 +509,7 @@ def _rich() -> BenchConfig:
         name="rich",
         collect=TELEOP_LIKE,
         train=TrainSpec(lr_schedule="constant", lr_warmup=100),
-        eval=EvalSpec(episodes=16, seed=100_000, horizon=200, horizon_factor=0.0, n_envs=8),
+        eval=EvalSpec(episodes=10, seed=100_000, horizon=200, horizon_factor=0.0, n_envs=10),
         variants=STUDY_VARIANTS,
         vac=None,
         budgets=(1500,),
