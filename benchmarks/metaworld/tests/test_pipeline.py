@@ -74,7 +74,8 @@ def test_table_command(smoke_run, tmp_path):
     # the paired figure printed is the one in the JSON
     assert f"{arm['paired']['mean']:+.3f}" in res.output
     curves = json.loads((tmp_path / "curves.json").read_text())["tables"][0]
-    assert curves["checkpoints"] == [100, 200] and set(curves["arms"]) == set(rows_names(rows))
+    assert curves["checkpoints"] == [100, 200]
+    assert [a["variant"] for a in curves["arms"]] == rows_names(rows)
     res = CliRunner().invoke(
         bench,
         ["table", "--config", "smoke", "--out", str(out), "--json-dir", str(tmp_path),

@@ -207,7 +207,9 @@ def test_curves_reach_and_plot(tmp_path):
     tables = build_tables(cfg, _curve_records(cfg, gain=0.2))
     (cv,) = tables["curves"]
     assert cv["checkpoints"] == [25, 50, 75, 100]
-    full, base = cv["arms"]["full"], cv["arms"][FULL_FRAME]
+    assert [a["variant"] for a in cv["arms"]] == list(cfg.variants)
+    arms = {a["variant"]: a for a in cv["arms"]}
+    full, base = arms["full"], arms[FULL_FRAME]
     assert cv["target"] == pytest.approx(base["mean"][-1])
     assert all(p["mean"] > 0.1 for p in full["paired"])  # the same rng draws, +0.2 rate
     assert full["reach"]["reached"] and full["reach"]["step"] < 100
@@ -225,3 +227,22 @@ def test_curves_reach_and_plot(tmp_path):
     png = plot_curves(stored["curves"], tmp_path / "curves.png", title="test")
     data = png.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_retention_of_teleoperation_like_segments():
+    episodes = [
+        {
+            "episode_index": 0,
+            "length": 20,
+            "events": {"success": 15},
+            "pauses": [[4, 6]],  # frames 4..9
+            "slow": [[12, 2, 0.3]],
+        }
+    ]
+    res = retention_analysis({"c": _FakeCache({0: [0, 5, 11, 19]})}, episodes, 0.2)["c"]
+    pauses = res["segment_share"]["pauses"]
+    assert pauses["frames"] == pytest.approx(6 / 20)
+    assert pauses["retained"] == pytest.approx(1 / 4)  # frame 5
+    assert pauses["sampled"] == pytest.approx(5 / 20)  # frame 5 stands for frames 1..5
+    assert res["segment_share"]["slow"]["retained"] == 0.0
+    assert "jitters" not in res["segment_share"]

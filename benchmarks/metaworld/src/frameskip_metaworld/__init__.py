@@ -5,8 +5,8 @@ Pipeline (each step resumable, each exposed by ``frameskip bench``):
 1. :mod:`frameskip_metaworld.collect` records scripted-expert demonstrations from Meta-World
    (MuJoCo), optionally teleoperation-like (pauses, slow segments, jitters), into a LeRobot
    v3.0 dataset (state, clipped action, a camera video when an arm needs it, task text),
-   in parallel worker processes, with stage events read from the simulator (grasp, release, success) and stage
-   annotations for a small subset (for the GMM progress prior).
+   in parallel worker processes, with stage events read from the simulator (grasp,
+   release, success) and stage annotations for a small subset (for the GMM progress prior).
 2. :mod:`frameskip_metaworld.train` trains a small action-chunk policy with a flow-matching
    head (:mod:`frameskip_metaworld.policy`) through ``FrameSkipDataset`` +
    ``FrameSkipBatchSampler`` for the same number of optimiser steps in every variant.

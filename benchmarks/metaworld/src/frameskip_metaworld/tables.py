@@ -42,6 +42,8 @@ CONFIDENCE = 0.95
 BOOTSTRAP = 4000
 EVENT_WINDOW = 2
 PHASES = ("approach", "carry", "release")
+SEGMENTS = ("pauses", "slow", "jitters")
+"""Teleoperation-like segments recorded per episode (``collection.json``)."""
 K_MIN = PruningConfig().k_min
 
 
@@ -365,6 +367,7 @@ def build_curves(cfg: BenchConfig, index: dict[str, dict], reps: int = 2000) -> 
                 arm["reach"] = None
         for arm in arms.values():
             arm.pop("_by_step")
+        ordered = [{"variant": name, **arm} for name, arm in arms.items()]  # the table's order
         out.append(
             {
                 "steps": steps,
@@ -375,7 +378,7 @@ def build_curves(cfg: BenchConfig, index: dict[str, dict], reps: int = 2000) -> 
                 "target": target,
                 "lr_schedule": cfg.train.lr_schedule,
                 "lr_warmup": cfg.train.lr_warmup,
-                "arms": arms,
+                "arms": ordered,
             }
         )
     return out
@@ -433,6 +436,7 @@ def retention_analysis(
         sampled = np.zeros(len(PHASES))
         n_kept = n_frames = 0
         largest: list[int] = []
+        segments = {k: np.zeros(3) for k in SEGMENTS}  # frames, retained, sampled
         for ep in episodes:
             length = int(ep["length"])
             retained = np.asarray(cache.retained(int(ep["episode_index"]), ratio), dtype=np.int64)
@@ -449,6 +453,15 @@ def retention_analysis(
             sampled += np.bincount(phase[retained], weights=gaps, minlength=len(PHASES))
             n_kept += retained.size
             n_frames += length
+            for kind in SEGMENTS:
+                inside = np.zeros(length, dtype=bool)
+                for start, n, *_ in ep.get(kind, []):
+                    inside[int(start) : int(start) + int(n)] = True
+                segments[kind] += [
+                    inside.sum(),
+                    inside[retained].sum(),
+                    gaps[inside[retained]].sum(),
+                ]
         out[label] = {
             "near_event": {k: float(np.mean(v)) for k, v in sorted(near.items())},
             "events": {k: len(v) for k, v in sorted(near.items())},
@@ -462,6 +475,15 @@ def retention_analysis(
             },
             "achieved": n_kept / max(n_frames, 1),
             "largest_gap_mean": float(np.mean(largest)),
+            "segment_share": {
+                kind: {
+                    "frames": float(v[0] / max(n_frames, 1)),
+                    "retained": float(v[1] / max(n_kept, 1)),
+                    "sampled": float(v[2] / max(n_frames, 1)),
+                }
+                for kind, v in segments.items()
+                if v[0] > 0
+            },
         }
     return out
 
@@ -537,7 +559,7 @@ def curves_markdown(curves: list[dict]) -> list[str]:
     lines: list[str] = []
     for cv in curves:
         marks = cv["checkpoints"]
-        arms = cv["arms"]
+        arms = {a["variant"]: a for a in cv["arms"]}
         n = max((max(a["n_seeds"]) for a in arms.values() if a["n_seeds"]), default=0)
         lines += [
             f"**Success versus steps ({cv['steps']} steps, warmup {cv['warmup']}, r = "
@@ -632,11 +654,13 @@ def plot_curves(curves: list[dict], path: str | Path, title: str | None = None) 
     fig, axes = plt.subplots(len(curves), 2, figsize=(11, 4 * len(curves)), squeeze=False)
     for row, cv in zip(axes, curves):
         marks = np.asarray(cv["checkpoints"], dtype=float)
-        for name, arm in cv["arms"].items():
+        for arm in cv["arms"]:
+            name = arm["variant"]
             mean = np.asarray(arm["mean"], dtype=float)
             (line,) = row[0].plot(marks, mean, marker="o", label=name)
             if all(v is not None for v in arm["lo"]):
-                row[0].fill_between(marks, arm["lo"], arm["hi"], alpha=0.15, color=line.get_color())
+                lo, hi = np.clip(arm["lo"], 0, 1), np.clip(arm["hi"], 0, 1)
+                row[0].fill_between(marks, lo, hi, alpha=0.12, color=line.get_color())
             paired = arm.get("paired")
             if paired and all(p for p in paired):
                 d = np.array([p["mean"] for p in paired])
@@ -654,11 +678,13 @@ def plot_curves(curves: list[dict], path: str | Path, title: str | None = None) 
         row[1].axhline(0.0, color="gray", lw=0.8)
         for ax in row:
             ax.axvline(cv["warmup"], color="gray", lw=0.6, ls=":")
+            ax.set_xlim(0, cv["steps"] * 1.03)
             ax.set_xlabel("optimiser steps")
             ax.grid(alpha=0.3)
         row[0].set_ylabel("success rate (task mean)")
         row[1].set_ylabel("paired Δ vs full-frame")
-        row[0].set_title(f"{cv['steps']} steps: mean ± 95% t over seeds")
+        row[0].set_ylim(0, 1)
+        row[0].set_title(f"{cv['steps']} steps: mean ± 95% t over seeds (dashed: target)")
         row[1].set_title("paired difference per seed: mean ± 95% t")
         row[0].legend(fontsize=8)
     if title:
@@ -746,6 +772,26 @@ def analysis_markdown(analysis: dict) -> list[str]:
             + " | ".join("—" for _ in PHASES)
             + " | — |"
         )
+    kinds = sorted({k for v in per.values() for k in v.get("segment_share", {})})
+    if kinds:
+        lines += [
+            "",
+            "Teleoperation-like segments: share of all frames, of retained frames and of "
+            "training samples in pruned batches.",
+            "",
+            "| cache | " + " | ".join(f"{k} frames / kept / sampled" for k in kinds) + " |",
+            "|---" * (1 + len(kinds)) + "|",
+        ]
+        for label, v in per.items():
+            cells = []
+            for k in kinds:
+                sh = v.get("segment_share", {}).get(k)
+                cells.append(
+                    "—"
+                    if sh is None
+                    else f"{sh['frames']:.3f} / {sh['retained']:.3f} / {sh['sampled']:.3f}"
+                )
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
     lag = analysis.get("grasp_lag_after_close_command")
     if lag:
         lines += [
