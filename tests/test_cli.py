@@ -208,3 +208,21 @@ def test_a_truncated_cache_array_is_an_error_not_aborted(tmp_path, pick_place):
     assert result.exit_code == 1 and isinstance(result.exception, SystemExit)
     assert result.output.startswith("Error: ") and result.output.count("\n") == 1
     assert "Aborted" not in result.output and "Traceback" not in result.output
+
+
+def test_bench_is_reachable_through_frameskip():
+    result = CliRunner().invoke(main, ["bench", "--help"])
+    assert result.exit_code == 0, result.output
+    assert "collect" in result.output and "run" in result.output and "table" in result.output
+    assert "bench" in CliRunner().invoke(main, ["--help"]).output
+
+
+def test_bench_without_the_harness_names_the_install_step(monkeypatch):
+    import sys
+
+    for name in [m for m in sys.modules if m.startswith("frameskip_metaworld")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "frameskip_metaworld", None)  # import fails
+    result = CliRunner().invoke(main, ["bench", "run", "--config", "smoke"])
+    assert result.exit_code == 1
+    assert "pip install -e benchmarks/metaworld" in result.output

@@ -28,7 +28,7 @@ from __future__ import annotations
 import bisect
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -449,7 +449,7 @@ class FrameSkipConcatDataset(torch.utils.data.ConcatDataset):
     def check_ratios(self, ratios: Iterable[float]) -> None:
         ratios = list(ratios)
         for d in self.datasets:
-            d.check_ratios(ratios)
+            cast(FrameSkipDataset, d).check_ratios(ratios)
 
     def __getitem__(self, item):
         index, ratio = item if isinstance(item, tuple) else (item, None)

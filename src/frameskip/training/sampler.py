@@ -116,7 +116,7 @@ class FrameSkipBatchSampler:
     # -- resume -------------------------------------------------------------------------------
     def _capture(self) -> dict:
         """What is needed to regenerate this epoch's order later."""
-        inner = self.sampler
+        inner: Any = self.sampler  # any index sampler; its optional hooks are duck-typed
         if hasattr(inner, "state_dict") and hasattr(inner, "load_state_dict"):
             return {"kind": "state_dict", "state": inner.state_dict()}
         state: dict = {"kind": "rng", "torch": torch.random.get_rng_state()}
@@ -127,7 +127,8 @@ class FrameSkipBatchSampler:
         return state
 
     def _restart_epoch(self) -> Iterator[int]:
-        inner, saved = self.sampler, self._epoch_start
+        inner: Any = self.sampler
+        saved = self._epoch_start
         if saved is None:
             return iter(inner)
         if saved["kind"] == "state_dict":

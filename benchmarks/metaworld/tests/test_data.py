@@ -5,15 +5,16 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from frameskip import Cache, preset  # noqa: E402
-from frameskip.bench.data import (  # noqa: E402
+from frameskip_metaworld.data import (  # noqa: E402
     ChunkDataset,
     DemoArrays,
     batched_frameskip_dataset,
     chunk_indices,
 )
+
+from frameskip import Cache, preset  # noqa: E402
 from frameskip.sources import MemorySource  # noqa: E402
-from frameskip.training import FrameSkipDataset  # noqa: E402
+from frameskip.training import FrameSkipDataset, unpack_metadata  # noqa: E402
 
 
 def _arrays(lengths=(23, 31, 17), seed=0):
@@ -55,7 +56,7 @@ def test_batched_fetch_equals_the_element_wise_path(tmp_path):
     cache = _cache(arrays, tmp_path)
     base = ChunkDataset(arrays, chunk=5)
     fast = batched_frameskip_dataset(base, cache)
-    slow = FrameSkipDataset(base, cache)
+    slow = FrameSkipDataset(base, cache, metadata=True)
     assert isinstance(fast, FrameSkipDataset)
     rng = np.random.default_rng(1)
     for ratio in (0.2, 0.5, 1.0):
@@ -64,8 +65,9 @@ def test_batched_fetch_equals_the_element_wise_path(tmp_path):
         items = [slow[(int(i), ratio)] for i in idx]
         for key in ("state", "task", "actions", "action_pad"):
             torch.testing.assert_close(batch[key], torch.stack([it[key] for it in items]))
+        meta = [unpack_metadata(it["frameskip"]) for it in items]
         for key in ("frameskip.remapped_index", "frameskip.timestep", "frameskip.ratio"):
-            assert batch[key].tolist() == [it[key] for it in items]
+            assert batch[key].tolist() == [m[key].item() for m in meta]
     # pruned ratios load only retained frames
     batch = fast.__getitems__([(i, 0.2) for i in range(len(base))])
     kept = {int(cache.global_from[e] + t) for e in range(3) for t in cache.retained(e, 0.2)}
