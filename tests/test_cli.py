@@ -203,10 +203,11 @@ def test_a_truncated_cache_array_is_an_error_not_aborted(tmp_path, pick_place):
     from frameskip import Cache
 
     cache = Cache.build([ep["actions"] for ep in pick_place[:3]], ratios=[0.2], out=tmp_path / "c")
-    (cache.path / "episodes.npy").write_bytes(b"")  # truncated to nothing
+    (cache.generation_path / "episodes.npy").write_bytes(b"")  # truncated to nothing
     result = CliRunner().invoke(main, ["info", str(cache.path)])
     assert result.exit_code == 1 and isinstance(result.exception, SystemExit)
     assert result.output.startswith("Error: ") and result.output.count("\n") == 1
+    assert f"{cache.generation}/episodes.npy has 0 bytes" in result.output
     assert "Aborted" not in result.output and "Traceback" not in result.output
 
 
