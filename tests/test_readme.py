@@ -108,14 +108,9 @@ def check_lerobot_train_line(line: str) -> None:
             assert top in fields, f"lerobot-train has no option --{top}"
 
 
-def _xfail_known(line: str):
+def _marked(line: str):
     if line.startswith("frameskip-lerobot-train"):  # imports torch and lerobot
         return pytest.param(line, marks=pytest.mark.integration)
-    # The demo command's options are being reshaped together with its usage line.
-    if line.startswith("frameskip demo [--root"):
-        return pytest.param(
-            line, marks=pytest.mark.xfail(strict=True, reason="demo has no --root yet")
-        )
     return line
 
 
@@ -126,7 +121,7 @@ def test_the_readme_has_usage_lines():
     assert {"frameskip score", "frameskip info", "frameskip annotate"} <= commands
 
 
-@pytest.mark.parametrize("line", [_xfail_known(line) for line in LINES])
+@pytest.mark.parametrize("line", [_marked(line) for line in LINES])
 def test_usage_line(line):
     if line.startswith("frameskip-lerobot-train"):
         check_lerobot_train_line(line)
