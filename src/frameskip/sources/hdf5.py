@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from frameskip.extras import require
+
 from .base import (
     ActionTable,
     DatasetNotFoundError,
@@ -44,13 +46,7 @@ _DEMO_RE = re.compile(r"^demo_(\d+)$")
 
 
 def _h5py():
-    try:
-        import h5py
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "reading HDF5 datasets needs h5py: pip install 'frameskip[data]'"
-        ) from exc
-    return h5py
+    return require("h5py", "data", "reading HDF5 datasets")
 
 
 def _json_attr(attrs: Any, key: str) -> dict | None:

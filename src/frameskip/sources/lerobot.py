@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from frameskip.extras import require
+
 from .base import (
     ActionTable,
     DatasetNotFoundError,
@@ -52,16 +54,8 @@ _V2_DATA_DEFAULT = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.p
 
 
 def _pa():
-    try:
-        import pyarrow as pa
-        import pyarrow.compute as pc
-        import pyarrow.dataset as pads
-        import pyarrow.parquet as pq
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "reading LeRobot datasets needs pyarrow: pip install 'frameskip[data]'"
-        ) from exc
-    return pa, pc, pads, pq
+    names = ("pyarrow", "pyarrow.compute", "pyarrow.dataset", "pyarrow.parquet")
+    return tuple(require(name, "data", "reading LeRobot datasets") for name in names)
 
 
 # --------------------------------------------------------------------------- info.json

@@ -46,6 +46,8 @@ from typing import Any
 
 import numpy as np
 
+from frameskip.extras import require
+
 from .base import (
     ActionTable,
     DatasetNotFoundError,
@@ -69,14 +71,8 @@ _RECORD_FOOTER = 4  # uint32 masked CRC of the data
 
 
 def _tfds():
-    try:
-        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-        import tensorflow_datasets as tfds
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "reading RLDS datasets needs tensorflow-datasets: pip install 'frameskip[rlds]'"
-        ) from exc
-    return tfds
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    return require("tensorflow_datasets", "rlds", "reading RLDS datasets")
 
 
 def _example_pb2():

@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from frameskip.extras import require
+
 logger = logging.getLogger(__name__)
 
 __all__ = [
@@ -338,14 +340,8 @@ def make_lerobot_demo_dataset(
 
 
 def _pa():
-    try:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "the parquet writers need pyarrow: pip install 'frameskip[data]'"
-        ) from exc
-    return pa, pq
+    names = ("pyarrow", "pyarrow.parquet")
+    return tuple(require(name, "data", "the parquet writers") for name in names)
 
 
 def _episode_parts(item: Any, i: int) -> tuple[np.ndarray, np.ndarray | None, str]:

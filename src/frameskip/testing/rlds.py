@@ -24,17 +24,13 @@ from typing import Any
 
 import numpy as np
 
+from frameskip.extras import require
+
 __all__ = ["write_rlds_dataset"]
 
 
 def _tfds():
-    try:
-        import tensorflow_datasets as tfds
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "writing RLDS datasets needs tensorflow-datasets: pip install 'frameskip[rlds]'"
-        ) from exc
-    return tfds
+    return require("tensorflow_datasets", "rlds", "writing RLDS datasets")
 
 
 def write_rlds_dataset(

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from frameskip.cache import Cache
+from frameskip.extras import require
 from frameskip.prune import check_ratio
 from frameskip.training.schedule import RatioSchedule
 
@@ -51,16 +52,10 @@ FRAMESKIP_KEY = "frameskip"
 
 
 def _tf():
-    try:
-        import os
+    import os
 
-        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
-        import tensorflow as tf
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "the tf.data integration needs tensorflow: pip install 'frameskip[rlds]'"
-        ) from exc
-    return tf
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+    return require("tensorflow", "rlds", "the tf.data integration")
 
 
 def remapped_timesteps(cache: Cache, ratio: float) -> list[np.ndarray]:
