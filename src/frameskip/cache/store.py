@@ -581,34 +581,37 @@ def check_structure(cache: Cache) -> None:
 
 
 def _check_frames(gen, name, arrays: _RatioArrays, lengths, starts, cache: Cache) -> None:
-    """Retained frames inside their episode's range and strictly ascending within it."""
+    """Retained frames inside their episode's range and strictly ascending within it.
+
+    Episode ranges are ascending and disjoint and every episode keeps >= 1 frame (both
+    checked before), so this holds exactly when the whole array strictly ascends and each
+    episode's first and last retained frames lie inside its range: one comparison per
+    frame, in bounded chunks, plus O(E) gathers.
+    """
     frames, offsets = arrays.frames, np.asarray(arrays.offsets)
-    previous_seg, previous = -1, -1
-    for lo in range(0, frames.shape[0], _CHUNK):
-        part = np.asarray(frames[lo : lo + _CHUNK], dtype=np.int64)
-        seg = np.searchsorted(offsets, np.arange(lo, lo + part.size), side="right") - 1
-        local = part - starts[seg]
-        outside = (local < 0) | (local >= lengths[seg])
-        if np.any(outside):
-            i = int(np.argmax(outside))
-            raise _corrupt(
-                gen,
-                name,
-                f"holds global index {int(part[i])}, which global_from.npy places at frame "
-                f"{int(local[i])} of episode {int(cache.episodes[seg[i]])}, outside its "
-                f"{int(lengths[seg[i]])} frames",
-            )
-        both = np.concatenate([[previous], part])
-        same = np.concatenate([[previous_seg], seg])
-        descending = (same[1:] == same[:-1]) & (both[1:] <= both[:-1])
-        if np.any(descending):
-            i = int(np.argmax(descending))
-            raise _corrupt(
-                gen,
-                name,
-                f"is not strictly ascending within episode {int(cache.episodes[seg[i]])}",
-            )
-        previous_seg, previous = int(seg[-1]), int(part[-1])
+    for lo in range(0, max(frames.shape[0] - 1, 0), _CHUNK):
+        part = np.asarray(frames[lo : lo + _CHUNK + 1])
+        rising = part[1:] > part[:-1]
+        if not rising.all():
+            i = lo + int(np.argmin(rising)) + 1
+            episode = int(cache.episodes[np.searchsorted(offsets, i, side="right") - 1])
+            raise _corrupt(gen, name, f"is not strictly ascending (episode {episode})")
+    kept = np.diff(offsets) > 0
+    first = np.asarray(frames[offsets[:-1][kept]], dtype=np.int64)
+    last = np.asarray(frames[offsets[1:][kept] - 1], dtype=np.int64)
+    lo_ok = first >= starts[kept]
+    hi_ok = last < starts[kept] + lengths[kept]
+    if not (lo_ok.all() and hi_ok.all()):
+        bad = int(np.argmin(lo_ok & hi_ok))
+        e = np.flatnonzero(kept)[bad]
+        frame = int(first[bad] if not lo_ok[bad] else last[bad])
+        raise _corrupt(
+            gen,
+            name,
+            f"holds global index {frame}, which global_from.npy places at frame "
+            f"{frame - int(starts[e])} of episode {int(cache.episodes[e])}, outside its "
+            f"{int(lengths[e])} frames",
+        )
 
 
 def check_checksums(cache: Cache) -> None:
