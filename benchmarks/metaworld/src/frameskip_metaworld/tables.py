@@ -294,11 +294,10 @@ def _exposure(runs: Sequence[dict], ratio: float, batch_size: int) -> dict:
         "epochs_of_data": steps * batch / frames,
         "full_frame_steps": int(ratio_steps.get("1", 0)),
         "pruned_steps": pruned_steps,
-        "distinct_frames_seen": float(
-            np.mean([sum(x["train"]["distinct_frames"].values()) for x in runs])
-        )
-        if r["train"].get("distinct_frames")
-        else None,
+        "distinct_frames": {
+            key: float(np.mean([x["train"].get("distinct_frames", {}).get(key, 0) for x in runs]))
+            for key in sorted({k for x in runs for k in x["train"].get("distinct_frames", {})})
+        },
     }
     if pruned_steps and kept_frames:
         out["retained_frames"] = int(kept_frames)
@@ -610,8 +609,9 @@ def curves_markdown(curves: list[dict]) -> list[str]:
             "batches.",
             "",
             "| arm | steps to reach | compute saved | bootstrap: reached / median [95%] | "
-            "epochs of data | passes per retained frame |",
-            "|---|---|---|---|---|---|",
+            "epochs of data | passes per retained frame | distinct frames seen (full / pruned "
+            "batches) |",
+            "|---|---|---|---|---|---|---|",
         ]
         for name, arm in arms.items():
             reach = arm.get("reach") or {}
@@ -619,7 +619,7 @@ def curves_markdown(curves: list[dict]) -> list[str]:
                 at, saved = ("not reached" if reach else "—"), "—"
             else:
                 at = ("≤ " if reach["upper_bound"] else "") + f"{reach['step']:.0f}"
-                saved = f"{reach['compute_saved']:.0%}"
+                saved = f"{reach['compute_saved'] + 0.0:.0%}".replace("-0%", "0%")
             boot = reach.get("bootstrap") if reach else None
             if boot and "median" in boot:
                 b = (
@@ -637,7 +637,12 @@ def curves_markdown(curves: list[dict]) -> list[str]:
                 if "passes_per_retained_frame" in exp
                 else "—"
             )
-            lines.append(f"| {name} | {at} | {saved} | {b} | {epochs} | {passes} |")
+            seen = exp.get("distinct_frames") or {}
+            ratio_key = f"{cv['ratio']:g}"
+            distinct = f"{seen.get('1', 0):,.0f} / " + (
+                f"{seen[ratio_key]:,.0f}" if ratio_key in seen else "—"
+            )
+            lines.append(f"| {name} | {at} | {saved} | {b} | {epochs} | {passes} | {distinct} |")
         lines.append("")
     return lines
 
