@@ -356,14 +356,8 @@ class BenchConfig:
     checkpoints: int = 1
     cache_ratios: tuple[float, ...] = (0.1, 0.2, 0.3, 0.5, 1.0)
 
-    def __post_init__(self) -> None:
-        self.collect.validate()
-        self.train.validate()
-        for v in self.variants:
-            parse_variant(v)
-        if self.sweep_variant == FULL_FRAME:
-            raise ValueError("sweep_variant must be a preset, not full-frame")
-        parse_variant(self.sweep_variant)
+    def _check_schedule(self) -> None:
+        """Counts >= 1, the pruned ratio in (0, 1), a non-empty pruned : full pattern."""
         if self.checkpoints < 1 or self.workers < 1 or self.collect_workers < 1:
             raise ValueError("checkpoints, workers and collect_workers must be >= 1")
         if not 0 < self.pruned_ratio < 1:
@@ -372,6 +366,16 @@ class BenchConfig:
             raise ValueError("pruned_batches and full_batches must be >= 0")
         if self.pruned_batches + self.full_batches == 0:
             raise ValueError("pruned_batches + full_batches must be >= 1")
+
+    def __post_init__(self) -> None:
+        self.collect.validate()
+        self.train.validate()
+        for v in self.variants:
+            parse_variant(v)
+        if self.sweep_variant == FULL_FRAME:
+            raise ValueError("sweep_variant must be a preset, not full-frame")
+        parse_variant(self.sweep_variant)
+        self._check_schedule()
         demo_seeds = self.collect.seed_range
         lo, hi = self.eval.seed, self.eval.seed + self.eval.episodes
         if lo < demo_seeds.stop and demo_seeds.start < hi:

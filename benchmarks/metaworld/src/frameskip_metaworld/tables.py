@@ -294,11 +294,10 @@ def _exposure(runs: Sequence[dict], ratio: float, batch_size: int) -> dict:
         "epochs_of_data": steps * batch / frames,
         "full_frame_steps": int(ratio_steps.get("1", 0)),
         "pruned_steps": pruned_steps,
-        "distinct_frames_seen": float(
-            np.mean([sum(x["train"]["distinct_frames"].values()) for x in runs])
-        )
-        if r["train"].get("distinct_frames")
-        else None,
+        "distinct_frames": {
+            key: float(np.mean([x["train"].get("distinct_frames", {}).get(key, 0) for x in runs]))
+            for key in sorted({k for x in runs for k in x["train"].get("distinct_frames", {})})
+        },
     }
     if pruned_steps and kept_frames:
         out["retained_frames"] = int(kept_frames)
@@ -554,6 +553,18 @@ def _table(head: str, rows: list[dict], key: str, tasks: list[str], fmt) -> list
     return lines
 
 
+def _paired_cell(p: dict | None) -> str:
+    """A paired difference: mean [t-interval] / [bootstrap], the mean alone with one seed."""
+    if not p:
+        return "—"
+    if p["t_lo"] is None:
+        return f"{p['mean']:+.3f}"
+    return (
+        f"{p['mean']:+.3f} [{p['t_lo']:+.3f}, {p['t_hi']:+.3f}] / "
+        f"[{p['boot_lo']:+.3f}, {p['boot_hi']:+.3f}]"
+    )
+
+
 def curves_markdown(curves: list[dict]) -> list[str]:
     """Curves, paired differences per checkpoint, steps to reach full-frame, exposure."""
     lines: list[str] = []
@@ -587,17 +598,7 @@ def curves_markdown(curves: list[dict]) -> list[str]:
         for name, arm in arms.items():
             if not arm.get("paired"):
                 continue
-            cells = []
-            for p in arm["paired"]:
-                if not p:
-                    cells.append("—")
-                elif p["t_lo"] is None:
-                    cells.append(f"{p['mean']:+.3f}")
-                else:
-                    cells.append(
-                        f"{p['mean']:+.3f} [{p['t_lo']:+.3f}, {p['t_hi']:+.3f}] / "
-                        f"[{p['boot_lo']:+.3f}, {p['boot_hi']:+.3f}]"
-                    )
+            cells = [_paired_cell(p) for p in arm["paired"]]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         target = cv.get("target")
         lines += [
@@ -610,8 +611,9 @@ def curves_markdown(curves: list[dict]) -> list[str]:
             "batches.",
             "",
             "| arm | steps to reach | compute saved | bootstrap: reached / median [95%] | "
-            "epochs of data | passes per retained frame |",
-            "|---|---|---|---|---|---|",
+            "epochs of data | passes per retained frame | distinct frames seen (full / pruned "
+            "batches) |",
+            "|---|---|---|---|---|---|---|",
         ]
         for name, arm in arms.items():
             reach = arm.get("reach") or {}
@@ -619,7 +621,7 @@ def curves_markdown(curves: list[dict]) -> list[str]:
                 at, saved = ("not reached" if reach else "—"), "—"
             else:
                 at = ("≤ " if reach["upper_bound"] else "") + f"{reach['step']:.0f}"
-                saved = f"{reach['compute_saved']:.0%}"
+                saved = f"{reach['compute_saved'] + 0.0:.0%}".replace("-0%", "0%")
             boot = reach.get("bootstrap") if reach else None
             if boot and "median" in boot:
                 b = (
@@ -637,7 +639,12 @@ def curves_markdown(curves: list[dict]) -> list[str]:
                 if "passes_per_retained_frame" in exp
                 else "—"
             )
-            lines.append(f"| {name} | {at} | {saved} | {b} | {epochs} | {passes} |")
+            seen = exp.get("distinct_frames") or {}
+            ratio_key = f"{cv['ratio']:g}"
+            distinct = f"{seen.get('1', 0):,.0f} / " + (
+                f"{seen[ratio_key]:,.0f}" if ratio_key in seen else "—"
+            )
+            lines.append(f"| {name} | {at} | {saved} | {b} | {epochs} | {passes} | {distinct} |")
         lines.append("")
     return lines
 
