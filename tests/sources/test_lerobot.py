@@ -509,3 +509,15 @@ def test_info_json_with_odd_types_is_refused_naming_the_field(
     with pytest.raises(SourceError, match=message) as err:
         open_source(root)
     assert "info.json" in str(err.value)
+
+
+def test_v30_chunks_end_at_file_boundaries_and_cover_every_episode(tmp_path, pick_place):
+    root = write_lerobot_v30_dataset(tmp_path / "ds", pick_place, episodes_per_file=3)
+    source = open_source(root)
+    lengths = [len(e["actions"]) for e in pick_place]
+    chunks = list(source.iter_action_chunks(max_frames=sum(lengths[:4])))
+    ids = [c.episode_indices.tolist() for c in chunks]
+    assert sum(ids, []) == list(range(len(pick_place)))
+    assert all(len(i) % 3 == 0 for i in ids[:-1])  # whole files of 3 episodes
+    whole = source.read_actions()
+    np.testing.assert_array_equal(np.concatenate([c.actions for c in chunks]), whole.actions)

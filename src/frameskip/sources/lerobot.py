@@ -615,6 +615,23 @@ class LeRobotV30Source(_LeRobotSource):
             raise DatasetNotFoundError(f"{self.root}: no parquet files under {self.root / 'data'}")
         return files
 
+    def iter_action_chunks(self, max_frames: int = 1 << 22) -> Iterator[ActionTable]:
+        """As the base, but chunks end at data-file boundaries, so every file is read once
+        and whole (no row filtering); a file larger than ``max_frames`` is one chunk."""
+        if self._file_key is None or self._ids.size == 0:
+            yield from super().iter_action_chunks(max_frames)
+            return
+        keys = self._file_key
+        starts = np.flatnonzero(np.r_[True, np.any(keys[1:] != keys[:-1], axis=1)])
+        frames = np.add.reduceat(self._lengths, starts)
+        lo, held = 0, 0
+        for a, n in zip(starts.tolist(), frames.tolist()):
+            if held and held + n > max_frames:
+                yield self.read_actions(self._ids[lo:a].tolist())
+                lo, held = a, 0
+            held += n
+        yield self.read_actions(self._ids[lo:].tolist())
+
     def _file_groups(self, sel: np.ndarray) -> list[tuple[list[Path], np.ndarray, bool]]:
         if self._file_key is None:
             return [(self._all_data_files(), sel, sel.size != self._ids.size)]
