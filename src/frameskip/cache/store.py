@@ -487,13 +487,17 @@ def _check_episode_tables(cache: Cache) -> None:
                 name,
                 f"ends at {int(offsets[-1])}, but frames.npy has {arrays.frames.shape[0]}",
             )
-        _check_counts(cache, ratio, np.diff(offsets), name)
+    pruning = cache.config.pruning  # parsed once for every ratio
+    forced = _forced_sizes(cache, pruning.k_min)
+    for ratio, arrays in cache._ratio_arrays.items():
+        name = f"ratios/{ratio_key(ratio)}/offsets"
+        _check_counts(cache, ratio, np.diff(np.asarray(arrays.offsets)), name, pruning, forced)
 
 
-def _check_counts(cache: Cache, ratio: float, counts: np.ndarray, name: str) -> None:
-    """Each episode keeps exactly what the pruning rule gives for its length and ratio."""
+def _check_counts(cache: Cache, ratio, counts, name: str, pruning, forced) -> None:
+    """Each episode keeps exactly what the pruning rule gives for its length and ratio
+    (``forced``: the per-episode forced-set sizes the views imply)."""
     gen, lengths = cache.generation_path, np.asarray(cache.lengths)
-    pruning = cache.config.pruning
     if ratio == 1.0:
         bad = counts != lengths
     else:
@@ -501,7 +505,7 @@ def _check_counts(cache: Cache, ratio: float, counts: np.ndarray, name: str) -> 
         if pruning.max_gap is not None:  # gap filling adds frames, up to the whole episode
             bad = (counts < np.minimum(target, lengths)) | (counts > lengths)
         elif pruning.selection == "importance" and pruning.preserve_transitions:
-            bad = counts != np.maximum(target, _forced_sizes(cache))
+            bad = counts != np.maximum(target, forced)
         else:
             bad = counts != target
     if np.any(bad):
@@ -545,7 +549,7 @@ def _check_summary(cache: Cache, ratio: float, counts: np.ndarray, achieved: np.
             )
 
 
-def _forced_sizes(cache: Cache) -> np.ndarray:
+def _forced_sizes(cache: Cache, k_min: int) -> np.ndarray:
     """Per episode, the forced-set size implied by the views: an episode keeps
     max(K_r, |F|) frames at every ratio, so any count above K_r is |F|."""
     lengths = np.asarray(cache.lengths)
@@ -554,7 +558,7 @@ def _forced_sizes(cache: Cache) -> np.ndarray:
         if ratio == 1.0 or not arrays.stored:
             continue
         counts = np.diff(np.asarray(arrays.offsets))
-        target = target_counts(lengths, ratio, cache.config.pruning.k_min)
+        target = target_counts(lengths, ratio, k_min)
         forced = np.maximum(forced, np.where(counts > target, counts, 0))
     return forced
 
