@@ -68,7 +68,7 @@ EXPECTED_LAYOUTS = (
     "root (meta/info.json with codebase_version 'v2.1' or 'v2.0', meta/episodes.jsonl, "
     "data/chunk-*/episode_*.parquet); a robomimic/LIBERO HDF5 file (*.hdf5 or *.h5 with "
     "data/demo_N/actions); an RLDS / TFDS builder directory (dataset_info.json, features.json, "
-    "<name>-<split>.tfrecord-XXXXX-of-YYYYY shards)"
+    "<name>-<split>.tfrecord-<i>-of-<n> shards)"
 )
 
 _HDF5_SUFFIXES = (".hdf5", ".h5")

@@ -7,9 +7,9 @@ Layouts:
 
 * v3.0: ``meta/info.json``, ``meta/episodes/chunk-*/file-*.parquet`` (``episode_index``,
   ``length``, ``dataset_from_index``, ``tasks``, ``data/chunk_index``,
-  ``data/file_index``) and ``data/chunk-XXX/file-XXX.parquet`` holding many episodes.
+  ``data/file_index``) and ``data/chunk-<c>/file-<f>.parquet`` holding many episodes.
 * v2.1 / v2.0: ``meta/info.json``, ``meta/episodes.jsonl`` (``episode_index``,
-  ``tasks``, ``length``) and one ``data/chunk-XXX/episode_XXXXXX.parquet`` per episode;
+  ``tasks``, ``length``) and one ``data/chunk-<c>/episode_<e>.parquet`` per episode;
   ``global_from`` is the cumulative length in episode order, checked against the
   ``index`` column when the data has one.
 
@@ -555,7 +555,7 @@ class LeRobotV30Source(_LeRobotSource):
                 raise SourceError(f"{self.root}: the dataset has zero episodes")
             raise DatasetNotFoundError(
                 f"{self.root}: no episode metadata under {meta_dir} "
-                "(expected meta/episodes/chunk-XXX/file-XXX.parquet)"
+                "(expected meta/episodes/chunk-<c>/file-<f>.parquet)"
             )
         return [p for _, _, p in sorted(found)]
 

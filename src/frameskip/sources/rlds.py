@@ -1,7 +1,7 @@
 """RLDS datasets (Open X-Embodiment, Octo, OpenVLA): a TFDS builder directory of tfrecords.
 
 Layout: ``dataset_info.json`` (splits, shard lengths), ``features.json`` (the feature spec)
-and ``<name>-<split>.tfrecord-XXXXX-of-YYYYY`` shards; each record is one episode whose
+and ``<name>-<split>.tfrecord-<i>-of-<n>`` shards; each record is one episode whose
 ``steps`` (a ``tfds.features.Dataset``) hold ``action``, ``observation/...``, ``is_first``,
 ``is_last``, ``is_terminal``... and whose ``episode_metadata`` holds per-episode fields.
 

@@ -549,7 +549,7 @@ def write_lerobot_v30_dataset(
 ) -> Path:
     """Write a LeRobot codebase v3.0 dataset (no video) with pyarrow, as lerobot 0.6 lays it out.
 
-    ``data/chunk-XXX/file-XXX.parquet`` hold ``episodes_per_file`` episodes each (all
+    ``data/chunk-<c>/file-<f>.parquet`` hold ``episodes_per_file`` episodes each (all
     in one file by default), ``meta/episodes/chunk-000/file-000.parquet`` the episode
     table (``episode_index``, ``tasks``, ``length``, ``data/chunk_index``,
     ``data/file_index``, ``dataset_from_index``, ``dataset_to_index``, per-episode

@@ -2,7 +2,7 @@
 
 ``write_rlds_dataset`` lays out what Open X-Embodiment datasets look like on disk:
 ``<root>/<name>/<version>/`` with ``dataset_info.json``, ``features.json`` and
-``<name>-<split>.tfrecord-XXXXX-of-YYYYY`` shards, one serialized episode per record.
+``<name>-<split>.tfrecord-<i>-of-<n>`` shards, one serialized episode per record.
 
 Feature spec (RLDS): ``steps`` is a ``tfds.features.Dataset`` of
 ``observation/{<camera>: Image, state: float32 (d,)}``, ``action`` float32 (D,),
