@@ -316,3 +316,14 @@ def test_fuzzed_manifests_are_refused_or_harmless(data, built_cache, original, t
     file.write_text(json.dumps(edited))
     got = _outcome(root)
     assert got is None or same_results(got, reference)
+
+
+@pytest.mark.parametrize("name", ["ratios/r0.5/frames.npy", "scores/vac.npy", "episodes.npy"])
+@pytest.mark.parametrize("value", ["", "float", "<f8", "|b1", "object"])
+def test_a_recorded_dtype_that_is_not_the_layouts_is_refused(cache_copy, name, value):
+    file = cache_copy / read_pointer(cache_copy) / "manifest.json"
+    manifest = json.loads(file.read_text())
+    manifest["files"][name]["dtype"] = value
+    file.write_text(json.dumps(manifest))
+    with pytest.raises(CacheError, match=name.removesuffix(".npy")):
+        Cache.load(cache_copy)

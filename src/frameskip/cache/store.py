@@ -419,9 +419,9 @@ def _map_array(gen: Path, name: str, entry: dict) -> np.ndarray:
             shape, fortran, dtype = reader(fh)
         except Exception as err:  # numpy's header parser raises many kinds on garbage
             raise _corrupt(gen, name, f"is not a readable .npy file ({err!r})") from None
-        expected = array_dtype(name, entry["dtype"] if name.endswith("/frames") else "<i8")
         if name.endswith("/frames") and entry["dtype"] not in ("<i4", "<i8"):
-            raise _corrupt(gen, name, f"is recorded as {entry['dtype']}, expected <i4 or <i8")
+            raise _corrupt(gen, name, f"is recorded as {entry['dtype']!r}, expected <i4 or <i8")
+        expected = array_dtype(name, entry["dtype"] if name.endswith("/frames") else "<i8")
         if dtype != expected or dtype.str != entry["dtype"]:
             raise _corrupt(gen, name, f"has dtype {dtype.str}, expected {expected.str}")
         if len(shape) != 1 or fortran or list(shape) != entry["shape"]:
