@@ -1,11 +1,14 @@
 """Speed of the method core: scoring (AVI + TPI + gripper factor) plus pruning at 7 ratios.
 
 Generates 2,000 synthetic trajectories of 60..400 frames with 7-D actions (gripper last),
-times ``frameskip.score_and_prune_batch`` (median of repeats), and compares it with a plain
-per-frame Python-loop implementation of the same formulas kept in this file, run on a
-subset of the trajectories; the two must select exactly the same frames.
+times ``frameskip.score_and_prune_batch`` and compares it with a plain per-frame
+Python-loop implementation of the same formulas kept in this file, run on a subset of the
+trajectories; the two must select exactly the same frames. The two are timed in alternating
+rounds (best of a few library runs, one reference run per round); the speed-up printed is
+the median of the per-round ratios, with their range.
 
     python benchmarks/bench_core.py [--trajectories 2000] [--reference-trajectories 100]
+                                    [--rounds 7] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -100,47 +103,55 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trajectories", type=int, default=2000)
     parser.add_argument("--reference-trajectories", type=int, default=100)
-    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--rounds", type=int, default=7, help="alternating library/reference")
+    parser.add_argument("--repeats", type=int, default=3, help="library runs per round")
     args = parser.parse_args()
 
     data = make_set(args.trajectories, min_len=60, max_len=400, seed=0)
     n_frames = int(data.lengths.sum())
-
-    def run_library(actions, lengths):
-        return frameskip.score_and_prune_batch(actions, lengths, RATIOS, gripper_dims=[GRIPPER])
-
-    run_library(data.actions, data.lengths)  # warm-up
-    times = []
-    for _ in range(args.repeats):
-        start = time.perf_counter()
-        result = run_library(data.actions, data.lengths)
-        times.append(time.perf_counter() - start)
-    lib_time = statistics.median(times)
-    lib_fps = n_frames / lib_time
-
-    # Reference on a subset, checked for agreement frame by frame.
     k = args.reference_trajectories
     sub_frames = int(data.lengths[:k].sum())
-    start = time.perf_counter()
-    reference = [reference_trajectory(data.trajectory(i).tolist(), RATIOS) for i in range(k)]
-    ref_time = time.perf_counter() - start
-    ref_fps = sub_frames / ref_time
-    mismatches = 0
-    for i in range(k):
-        for r in RATIOS:
-            if reference[i][r] != result[r].trajectory(i).tolist():
-                mismatches += 1
+    subset = [data.trajectory(i).tolist() for i in range(k)]
+
+    def run_library():
+        return frameskip.score_and_prune_batch(
+            data.actions, data.lengths, RATIOS, gripper_dims=[GRIPPER]
+        )
+
+    result = run_library()  # warm-up
+    # Library and reference alternate, so that a slow spell of a shared machine slows both.
+    lib_fps, ref_fps = [], []
+    for _ in range(args.rounds):
+        times = []
+        for _ in range(args.repeats):
+            start = time.perf_counter()
+            result = run_library()
+            times.append(time.perf_counter() - start)
+        lib_fps.append(n_frames / min(times))
+        start = time.perf_counter()
+        reference = [reference_trajectory(actions, RATIOS) for actions in subset]
+        ref_fps.append(sub_frames / (time.perf_counter() - start))
+    speedups = sorted(lib / ref for lib, ref in zip(lib_fps, ref_fps))
+    mismatches = sum(
+        reference[i][r] != result[r].trajectory(i).tolist() for i in range(k) for r in RATIOS
+    )
+    lib_median = statistics.median(lib_fps)
     print(f"trajectories: {args.trajectories}, frames: {n_frames}, ratios: {RATIOS}")
     print(
-        f"library   : {lib_time * 1000:8.1f} ms  {lib_fps / 1e6:6.2f} M frames/s "
-        f"(median of {args.repeats})"
+        f"library   : {lib_median / 1e6:6.2f} M frames/s (median over {args.rounds} rounds, "
+        f"best of {args.repeats} runs each; range {min(lib_fps) / 1e6:.2f}-"
+        f"{max(lib_fps) / 1e6:.2f})"
     )
     print(
-        f"reference : {ref_time * 1000:8.1f} ms  {ref_fps / 1e6:6.4f} M frames/s "
-        f"({k} trajectories, {sub_frames} frames)"
+        f"reference : {statistics.median(ref_fps) / 1e6:6.4f} M frames/s "
+        f"({k} trajectories, {sub_frames} frames; range {min(ref_fps) / 1e6:.4f}-"
+        f"{max(ref_fps) / 1e6:.4f})"
     )
-    print(f"speed-up  : {lib_fps / ref_fps:8.0f}x   target >= 100x")
-    print(f"throughput: {lib_fps / 5e6:8.2f}x of the 5 M frames/s target")
+    print(
+        f"speed-up  : {statistics.median(speedups):8.0f}x   target >= 100x "
+        f"(per-round range {speedups[0]:.0f}-{speedups[-1]:.0f}x)"
+    )
+    print(f"throughput: {lib_median / 5e6:8.2f}x of the 5 M frames/s target")
     print(
         f"agreement : {k * len(RATIOS) - mismatches}/{k * len(RATIOS)} (trajectory, ratio) "
         "selections identical"

@@ -68,6 +68,8 @@ def test_rank_within_matches_a_per_trajectory_sort_for_ties_tiny_and_negative_ke
         -rng.random(n),
         np.zeros(n),
         1.0 + rng.integers(0, 3, n) * 2.0**-50,  # differ only in the lowest mantissa bits
+        np.where(rng.random(n) < 0.5, -0.0, 0.0),  # -0.0 and 0.0 are a tie
+        np.where(rng.random(n) < 0.3, -1.0, 1.0) * rng.integers(0, 4, n),
     ):
         rank = seg.rank_within(key)
         for e in range(seg.n_trajectories):
@@ -75,3 +77,10 @@ def test_rank_within_matches_a_per_trajectory_sort_for_ties_tiny_and_negative_ke
             expect = np.empty(hi - lo, dtype=np.int64)
             expect[np.lexsort((np.arange(hi - lo), -key[lo:hi]))] = np.arange(hi - lo)
             np.testing.assert_array_equal(rank[lo:hi], expect)
+
+
+def test_rank_within_lexsort_fallback_agrees_with_the_packed_sort():
+    rng = np.random.default_rng(9)
+    seg = Segments.from_lengths(rng.integers(1, 80, 200))
+    for key in (rng.random(seg.n_frames), np.round(rng.normal(size=seg.n_frames), 1)):
+        np.testing.assert_array_equal(seg._rank_by_lexsort(key), seg.rank_within(key))

@@ -109,7 +109,7 @@ def select_views(
 ) -> dict[float, RetainedView]:
     """Retained views for several ratios from one ranking. ``forced`` None means no forced set."""
     ratios = check_ratios(ratios)
-    rank = np.zeros(segments.n_frames, dtype=np.int64)
+    rank = np.zeros(segments.n_frames, dtype=segments.rank_dtype)
     n_forced: np.ndarray | int = 0
     if any(r < 1.0 for r in ratios):
         key = ranking_key if forced is None else np.where(forced, np.inf, ranking_key)
@@ -122,7 +122,7 @@ def select_views(
             indices = segments.t
         else:
             keep_n = np.maximum(target_counts(segments.lengths, ratio, k_min), n_forced)
-            positions = np.flatnonzero(rank < keep_n[segments.seg])
+            positions = np.flatnonzero(rank < segments.per_frame(keep_n.astype(rank.dtype)))
             counts = keep_n
             if max_gap is not None:
                 positions, seg = fill_gaps(positions, segments.seg[positions], max_gap)

@@ -16,7 +16,7 @@ import numpy as np
 from frameskip.config import FrameSkipConfig, ImportanceConfig, resolve_config
 from frameskip.cues.avi import action_change, action_scale, avi
 from frameskip.cues.gripper import gripper_signal
-from frameskip.cues.tpi import ProgressPrior, prior_from_config, tpi_raw
+from frameskip.cues.tpi import ProgressPrior, prior_from_config, tpi_normalised
 from frameskip.cues.vac import sample_frames, vac_from_features
 from frameskip.segments import Segments, check_finite
 from frameskip.validation import check_actions, check_gripper_dims, check_vector
@@ -109,7 +109,7 @@ def score_batch(
         vac_n = segments.minmax(vac_raw, UNIFORM)
 
     prior = resolve_prior(tpi_prior, cfg)
-    tpi_n = segments.minmax(tpi_raw(segments, prior), UNIFORM)
+    tpi_n = tpi_normalised(segments, prior, UNIFORM)
 
     base = np.zeros(segments.n_frames)
     for used, weight, comp in (

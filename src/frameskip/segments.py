@@ -59,7 +59,8 @@ class Segments:
         offsets = np.zeros(lengths.size + 1, dtype=np.int64)
         np.cumsum(lengths, out=offsets[1:])
         seg = np.repeat(np.arange(lengths.size, dtype=np.int64), lengths)
-        t = np.arange(offsets[-1], dtype=np.int64) - offsets[:-1][seg]
+        t = np.arange(offsets[-1], dtype=np.int64)
+        t -= np.repeat(offsets[:-1], lengths)
         return cls(lengths=lengths, offsets=offsets, seg=seg, t=t, episode_indices=episodes)
 
     @property
@@ -75,8 +76,9 @@ class Segments:
         return self.offsets[:-1]
 
     def per_frame(self, values: np.ndarray) -> np.ndarray:
-        """Broadcast a per-trajectory (E,) array to frames (N,)."""
-        return values[self.seg]
+        """Broadcast a per-trajectory (E, ...) array to frames (N, ...) (a sequential repeat,
+        cheaper than gathering through ``seg``)."""
+        return np.repeat(values, self.lengths, axis=0)
 
     def locate(self, flat_index: int) -> tuple[int, int]:
         """(episode id, timestep) of a flat frame position, for error messages."""
@@ -93,47 +95,99 @@ class Segments:
         hi = np.maximum.reduceat(x, self.starts)
         span = hi - lo
         constant = span <= 1e-12 * np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))
-        safe = np.where(constant, 1.0, span)
-        out = (x - lo[self.seg]) / safe[self.seg]
-        out[constant[self.seg]] = uniform
+        span[constant] = 1.0
+        out = x - self.per_frame(lo)
+        out /= self.per_frame(span)
+        if constant.any():
+            out[self.per_frame(constant)] = uniform
         return out
 
     def rank_within(self, key: np.ndarray) -> np.ndarray:
-        """Rank (0 = first) of every frame within its trajectory by *descending* key.
+        """Rank (0 = first) of every frame within its trajectory by *descending* key:
+        (N,) of :attr:`rank_dtype`.
 
         Ties go to the earlier frame. ``key`` (N,) float may hold +inf to put frames first;
         the order *among* +inf frames is unspecified (callers keep all of them anyway).
-        Implementation: one integer sort of a 64-bit composite (trajectory in the high
-        bits, the key's order-preserving bit pattern, inverted and truncated, below); runs
-        that the truncation makes equal are re-sorted exactly by key, then by position.
+
+        Implementation: one sort of 64-bit words packing the trajectory (high bits), the
+        key's order-preserving bit pattern inverted and truncated, and the timestep (low
+        bits), so the sorted words carry their own frame and no argsort or random scatter
+        is needed. Exact ties are already in timestep order; neighbours that only the
+        truncation made equal are re-sorted exactly. With too few bits left for the key
+        (very many or very long trajectories) a lexicographic sort is used instead.
         """
         n = self.n_frames
+        layout = self._rank_layout()
+        key = np.asarray(key, dtype=np.float64)
+        if layout is None:
+            return self._rank_by_lexsort(key)
+        key_bits, t_bits, position_words, block_start = layout
+        words = (key + 0.0).view(np.uint64)  # a fresh buffer; -0.0 becomes 0.0
+        # Descending float order as unsigned integers: with no negative key, all bits
+        # inverted; else all but the sign bit of non-negative keys, negative keys as they are.
+        if key.min() >= 0:
+            np.invert(words, out=words)
+        else:
+            flip = words >> np.uint64(63)
+            flip -= np.uint64(1)
+            flip >>= np.uint64(1)
+            words ^= flip
+        words >>= np.uint64(64 - key_bits)
+        words <<= np.uint64(t_bits)
+        words |= position_words
+        words.sort()
+        frame = np.bitwise_and(words, np.uint64((1 << t_bits) - 1)).view(np.int64)
+        frame += block_start  # position p of the sorted words lies in frame p's block
+        words >>= np.uint64(t_bits)
+        tied = np.flatnonzero(words[1:] == words[:-1])
+        # Equal truncated keys: the exact order differs only where the full keys differ.
+        if tied.size and (key[frame[tied]] != key[frame[tied + 1]]).any():
+            same = np.zeros(n - 1, dtype=bool)
+            same[tied] = True
+            self._resolve_truncation_ties(key, frame, same)
+        rank = np.empty(n, dtype=self.rank_dtype)
+        rank[frame] = self.t
+        return rank
+
+    @property
+    def rank_dtype(self) -> np.dtype:
+        """int32 when every timestep fits (the usual case; half the memory traffic), else int64."""
+        small = self.n_frames == 0 or int(self.lengths.max()) < 2**31
+        return np.dtype(np.int32 if small else np.int64)
+
+    def _rank_layout(self) -> tuple[int, int, np.ndarray, np.ndarray] | None:
+        """(key bits, timestep bits, trajectory|timestep words (N,), block start per frame
+        (N,)) for :meth:`rank_within`, computed once per layout; None if under 24 bits
+        would be left for the key."""
+        cached = self.__dict__.get("_rank_layout_cache", False)
+        if cached is not False:
+            return cached
         seg_bits = max(1, int(self.n_trajectories - 1).bit_length())
-        key_bits = 64 - seg_bits
-        bits = np.ascontiguousarray(key, dtype=np.float64).view(np.uint64)
-        negative = (bits >> np.uint64(63)).astype(bool)
-        # Ascending float order as unsigned integers, then inverted for descending keys.
-        ordered = np.where(negative, ~bits, bits | np.uint64(1 << 63))
-        composite = (self.seg.astype(np.uint64) << np.uint64(key_bits)) | (
-            ~ordered >> np.uint64(seg_bits)
-        )
-        order = np.argsort(composite)
-        sorted_c = composite[order]
-        # Equal neighbours are ties to resolve, except among +inf keys (order unspecified).
-        low = np.uint64((1 << key_bits) - 1)
-        inf_low = ~np.uint64((0x7FF << 52) | (1 << 63)) >> np.uint64(seg_bits)
-        same = (sorted_c[1:] == sorted_c[:-1]) & ((sorted_c[1:] & low) != inf_low)
-        if same.any():
-            tied = np.zeros(n, dtype=bool)
-            tied[1:] |= same
-            tied[:-1] |= same
-            slots = np.flatnonzero(tied)
-            run = np.cumsum(~np.concatenate([[False], same]))[slots]
-            members = order[slots]
-            fixed = np.lexsort((members, -np.asarray(key, dtype=np.float64)[members], run))
-            order[slots] = members[fixed]
-        rank = np.empty(n, dtype=np.int64)
-        rank[order] = np.arange(n, dtype=np.int64) - self.offsets[:-1][self.seg[order]]
+        t_bits = max(1, int(self.lengths.max() - 1).bit_length()) if self.n_frames else 1
+        key_bits = 64 - seg_bits - t_bits
+        layout = None
+        if key_bits >= 24:
+            words = self.seg.astype(np.uint64) << np.uint64(64 - seg_bits)
+            words |= self.t.astype(np.uint64)
+            layout = (key_bits, t_bits, words, np.arange(self.n_frames) - self.t)
+        object.__setattr__(self, "_rank_layout_cache", layout)
+        return layout
+
+    def _resolve_truncation_ties(self, key: np.ndarray, frame: np.ndarray, same: np.ndarray):
+        """Re-sort in place, exactly by (descending key, timestep), the runs of ``frame``
+        (frames in sorted order) whose truncated keys are equal (``same`` (N-1,))."""
+        tied = np.zeros(frame.size, dtype=bool)
+        tied[1:] |= same
+        tied[:-1] |= same
+        slots = np.flatnonzero(tied)
+        run = np.cumsum(~np.concatenate([[False], same]))[slots]
+        members = frame[slots]
+        frame[slots] = members[np.lexsort((members, -key[members], run))]
+
+    def _rank_by_lexsort(self, key: np.ndarray) -> np.ndarray:
+        order = np.lexsort((np.arange(self.n_frames), -key, self.seg))
+        rank = np.empty(self.n_frames, dtype=self.rank_dtype)
+        rank[order] = self.t
         return rank
 
     def count(self, mask: np.ndarray) -> np.ndarray:
@@ -143,9 +197,10 @@ class Segments:
 
 def check_finite(values: np.ndarray, segments: Segments, what: str) -> None:
     """Raise ValueError naming the trajectory and frame of the first NaN/inf row of ``values``."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        if np.isfinite(np.sum(values)):  # a NaN or inf anywhere makes the sum non-finite
+            return
     finite = np.isfinite(values)
-    if finite.all():
-        return
     if finite.ndim > 1:
         finite = finite.reshape(finite.shape[0], -1).all(axis=1)
     if not finite.all():

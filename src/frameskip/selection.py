@@ -97,7 +97,7 @@ def forced_mask(
     if fraction > 0:
         n_top = np.ceil(fraction * segments.lengths - _EPS).astype(np.int64)
         rank = segments.rank_within(change)
-        forced |= (rank < n_top[segments.seg]) & (change > 0)
+        forced |= (rank < segments.per_frame(n_top.astype(rank.dtype))) & (change > 0)
     return forced
 
 
@@ -106,7 +106,7 @@ def random_keys(segments: Segments, seed: int) -> np.ndarray:
 
     Reproducible per seed and episode, independent of how trajectories are batched.
     """
-    ep = segments.episode_indices[segments.seg].astype(np.uint64)
+    ep = segments.per_frame(segments.episode_indices).astype(np.uint64)
     with np.errstate(over="ignore"):  # the hash relies on uint64 wraparound
         return _splitmix(ep, segments.t.astype(np.uint64), seed)
 

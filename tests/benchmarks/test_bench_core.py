@@ -41,6 +41,8 @@ def test_benchmark_runs_end_to_end(capsys):
         "5",
         "--repeats",
         "1",
+        "--rounds",
+        "2",
     ]
     try:
         bench.main()

@@ -1,7 +1,14 @@
 import numpy as np
 import pytest
 
-from frameskip.cues.avi import action_change, action_scale, avi, lookahead_mean_variance
+from frameskip.cues.avi import (
+    BLOCK_ROWS,
+    action_change,
+    action_scale,
+    avi,
+    lag_square_norms,
+    lookahead_mean_variance,
+)
 from frameskip.segments import Segments
 
 # a = [0, 1, 3, 3, 5]: differences 1, 2, 0, 2; look-ahead windows (k = 3):
@@ -70,3 +77,12 @@ def test_action_scale_options():
     np.testing.assert_allclose(action_scale(actions, "std"), [np.std([0, 2, 4]), 1.0])
     with pytest.raises(ValueError, match="none, std, range"):
         action_scale(actions, "minmax")
+
+
+@pytest.mark.parametrize("n", [5, BLOCK_ROWS, BLOCK_ROWS + 3, 40_001])
+@pytest.mark.parametrize("lag", [1, 2, 4])
+def test_lag_square_norms_equal_the_one_shot_difference_exactly(n, lag):
+    actions = np.random.default_rng(n + lag).normal(size=(n, 7)) * 10.0
+    diff = actions[lag:] - actions[:-lag]
+    expect = np.einsum("ij,ij->i", diff, diff)
+    np.testing.assert_array_equal(lag_square_norms(actions, lag), expect)

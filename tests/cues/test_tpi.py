@@ -11,6 +11,7 @@ from frameskip.cues.tpi import (
     fit_gmm_prior,
     prior_from_config,
     progress,
+    tpi_normalised,
     tpi_raw,
 )
 from frameskip.segments import Segments
@@ -72,3 +73,16 @@ def test_priors_by_name():
     np.testing.assert_allclose(fitted.means, [0.2, 0.8], atol=0.02)
     with pytest.raises(ValueError, match="unknown importance.tpi_prior 'beta'; valid: gaussian"):
         PRIORS["beta"]
+
+
+@pytest.mark.parametrize(
+    "lengths",
+    [[5, 1, 5, 2, 5, 5, 1, 7] * 30, list(range(1, 40)), [1] * 50, [300] * 20 + [4]],
+)
+@pytest.mark.parametrize(
+    "prior", [GaussianPrior(0.2), GMMPrior((0.3, 0.7), (0.25, 0.8), (0.01, 0.02))]
+)
+def test_tpi_normalised_equals_the_per_frame_computation_exactly(lengths, prior):
+    seg = Segments.from_lengths(lengths)
+    expect = seg.minmax(tpi_raw(seg, prior), 0.25)
+    np.testing.assert_array_equal(tpi_normalised(seg, prior, 0.25), expect)

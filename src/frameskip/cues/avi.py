@@ -24,6 +24,28 @@ def action_scale(actions: np.ndarray, scaling: str) -> np.ndarray | None:
     return np.where(spread > 0, spread, 1.0)
 
 
+BLOCK_ROWS = 1 << 14
+"""Rows per block of :func:`lag_square_norms`: its temporary stays in the CPU cache."""
+
+
+def lag_square_norms(actions: np.ndarray, lag: int, out: np.ndarray | None = None) -> np.ndarray:
+    """``||a_{t+lag} - a_t||^2`` for t = 0 .. N-lag-1: (N - lag,), across trajectory borders.
+
+    Computed in blocks of :data:`BLOCK_ROWS` rows, so no (N, D) temporary is made; the values
+    equal those of the one-shot difference exactly. ``actions``: (N, D) with N > lag.
+    """
+    n, d = actions.shape
+    if out is None:
+        out = np.empty(n - lag)
+    buffer = np.empty((min(BLOCK_ROWS, n - lag), d))
+    for lo in range(0, n - lag, BLOCK_ROWS):
+        hi = min(lo + BLOCK_ROWS, n - lag)
+        block = buffer[: hi - lo]
+        np.subtract(actions[lo + lag : hi + lag], actions[lo:hi], out=block)
+        np.einsum("ij,ij->i", block, block, out=out[lo:hi])
+    return out
+
+
 def action_change(actions: np.ndarray, segments: Segments) -> tuple[np.ndarray, np.ndarray]:
     """Norm of the action difference to the previous frame, per frame.
 
@@ -36,8 +58,7 @@ def action_change(actions: np.ndarray, segments: Segments) -> tuple[np.ndarray, 
     n = segments.n_frames
     raw = np.zeros(n)
     if n > 1:
-        diff = actions[1:] - actions[:-1]
-        raw[1:] = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        raw[1:] = np.sqrt(lag_square_norms(actions, 1))
     starts = segments.starts
     raw[starts] = 0.0
     padded = raw.copy()
@@ -63,8 +84,7 @@ def lookahead_mean_variance(
         if lag == 1 and change is not None:
             sq[: n - 1] = np.square(change[1:])
         elif n > lag:
-            diff = actions[lag:] - actions[:-lag]
-            sq[: n - lag] = np.einsum("ij,ij->i", diff, diff)
+            lag_square_norms(actions, lag, out=sq[: n - lag])
         lag_sq.append(sq)
     # Full windows: pairs (t+i, t+i+lag), i = 1 .. k - lag.
     total = np.zeros(n)

@@ -14,15 +14,21 @@ import numpy as np
 from frameskip.segments import Segments
 
 
-def _per_dim_change(actions: np.ndarray, segments: Segments, dims: tuple[int, ...]) -> np.ndarray:
-    cols = actions[:, list(dims)]
-    lo = np.minimum.reduceat(cols, segments.starts, axis=0)
-    hi = np.maximum.reduceat(cols, segments.starts, axis=0)
-    span = (hi - lo)[segments.seg]
-    change = np.zeros_like(cols)
-    change[1:] = np.abs(cols[1:] - cols[:-1])
+def _dim_change(column: np.ndarray, segments: Segments) -> np.ndarray:
+    """``g_j(t)`` of one action column (N,): |change| over the trajectory's range, 0 at t = 0
+    and on a constant column."""
+    column = np.ascontiguousarray(column)
+    lo = np.minimum.reduceat(column, segments.starts)
+    span = np.maximum.reduceat(column, segments.starts)
+    span -= lo
+    span[span <= 0] = np.inf  # a constant column: every change divides to 0
+    change = np.empty(column.size)
+    change[0] = 0.0
+    np.subtract(column[1:], column[:-1], out=change[1:])
+    np.abs(change, out=change)
     change[segments.starts] = 0.0
-    return np.divide(change, span, out=np.zeros_like(change), where=span > 0)
+    change /= segments.per_frame(span)
+    return change
 
 
 def gripper_change(actions: np.ndarray, segments: Segments, dims: tuple[int, ...]) -> np.ndarray:
@@ -41,9 +47,7 @@ def gripper_signal(
     actions: np.ndarray, segments: Segments, dims: tuple[int, ...], tol: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(g, transitions)`` in one pass; see :func:`gripper_change`, :func:`gripper_transitions`."""
-    per_dim = _per_dim_change(actions, segments, dims)
-    if per_dim.shape[1] == 1:
-        g = per_dim[:, 0]
-    else:
-        g = per_dim.max(axis=1)
+    g = _dim_change(actions[:, dims[0]], segments)
+    for j in dims[1:]:
+        np.maximum(g, _dim_change(actions[:, j], segments), out=g)
     return g, g > tol

@@ -14,7 +14,7 @@ from frameskip.segments import Segments
 
 def progress(segments: Segments) -> np.ndarray:
     """``p_t = t / (T - 1)`` per frame in [0, 1]; 0 for a one-frame trajectory. (N,)."""
-    denom = np.maximum(segments.lengths - 1, 1)[segments.seg]
+    denom = segments.per_frame(np.maximum(segments.lengths - 1, 1))
     return segments.t / denom
 
 
@@ -108,7 +108,25 @@ def tpi_raw(segments: Segments, prior: ProgressPrior) -> np.ndarray:
     """``q(p_t) / max_s q(p_s)`` within each trajectory: (N,) (before min-max normalisation)."""
     q = prior.density(progress(segments))
     peak = np.maximum.reduceat(q, segments.starts)
-    return np.divide(q, peak[segments.seg], out=np.zeros_like(q), where=peak[segments.seg] > 0)
+    peak = segments.per_frame(peak)
+    return np.divide(q, peak, out=np.zeros_like(q), where=peak > 0)
+
+
+def tpi_normalised(segments: Segments, prior: ProgressPrior, uniform: float) -> np.ndarray:
+    """:func:`tpi_raw` min-max normalised within each trajectory: (N,).
+
+    The values depend on the trajectory length only, so when lengths repeat they are
+    computed once per distinct length and gathered (the same numbers, fewer evaluations of
+    the prior). ``uniform`` is the value of a constant (one-frame) trajectory.
+    """
+    lengths, inverse = np.unique(segments.lengths, return_inverse=True)
+    if 2 * int(lengths.sum()) > segments.n_frames:  # few repeats: evaluate every frame
+        return segments.minmax(tpi_raw(segments, prior), uniform)
+    table_layout = Segments.from_lengths(lengths)
+    table = table_layout.minmax(tpi_raw(table_layout, prior), uniform)
+    index = segments.per_frame(table_layout.starts[inverse])
+    index += segments.t
+    return table[index]
 
 
 # -- priors by name (``importance.tpi_prior``) ----------------------------------------------
