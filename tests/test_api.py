@@ -3,6 +3,7 @@ import pytest
 
 import frameskip
 from frameskip import api
+from frameskip.segments import Segments
 from frameskip.testing import make_set
 
 
@@ -23,21 +24,27 @@ def test_batch_result_layout():
         result[0.3]
 
 
-def test_chunked_and_threaded_paths_agree(monkeypatch):
+@pytest.mark.parametrize("gripper_dims", [[6], None])
+@pytest.mark.parametrize("with_vac", [False, True])
+def test_chunked_and_threaded_paths_agree(monkeypatch, gripper_dims, with_vac):
     data = make_set(40, seed=2)
+    vac = np.random.default_rng(0).random(data.actions.shape[0]) if with_vac else None
+    kwargs = dict(gripper_dims=gripper_dims, vac=vac)
     whole = frameskip.score_and_prune_batch(
-        data.actions, data.lengths, [0.1, 0.3, 1.0], gripper_dims=[6], threads=1
+        data.actions, data.lengths, [0.1, 0.3, 1.0], threads=1, **kwargs
     )
     monkeypatch.setattr(api, "CHUNK_FRAMES", 500)
     for threads in (1, 3):
         parts = frameskip.score_and_prune_batch(
-            data.actions, data.lengths, [0.1, 0.3, 1.0], gripper_dims=[6], threads=threads
+            data.actions, data.lengths, [0.1, 0.3, 1.0], threads=threads, **kwargs
         )
         for r in (0.1, 0.3, 1.0):
             np.testing.assert_array_equal(parts[r].indices, whole[r].indices)
             np.testing.assert_array_equal(parts[r].offsets, whole[r].offsets)
-        np.testing.assert_array_equal(parts.scores.combined, whole.scores.combined)
-        np.testing.assert_array_equal(parts.scores.transitions, whole.scores.transitions)
+        for field in ("avi", "vac", "tpi", "combined", "action_change", "gripper", "transitions"):
+            got, expect = getattr(parts.scores, field), getattr(whole.scores, field)
+            assert got.dtype == expect.dtype, field
+            np.testing.assert_array_equal(got, expect, err_msg=field)
 
 
 def test_dataset_wide_action_scale_matches_per_trajectory_with_the_same_scale():
@@ -89,3 +96,15 @@ def test_batch_bad_input():
         frameskip.score_and_prune_batch(actions, [10], [0.2], gripper_dims=[5])
     with pytest.raises(ValueError, match="unknown preset"):
         frameskip.score_and_prune_batch(actions, [10], [0.2], config="fancy")
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_chunks_cover_every_trajectory_once_in_a_multiple_of_the_threads(threads):
+    seg = Segments.from_lengths(np.full(1000, 10))  # 10,000 frames
+    bounds = api._chunk_bounds(seg, 1200, threads)
+    assert bounds[0][0] == 0 and bounds[-1][1] == 1000
+    assert all(a[1] == b[0] for a, b in zip(bounds, bounds[1:]))
+    assert len(bounds) % threads == 0
+    sizes = [int(seg.offsets[hi] - seg.offsets[lo]) for lo, hi in bounds]
+    assert max(sizes) <= 1200 and max(sizes) - min(sizes) <= 20  # cuts fall between trajectories
+    assert api._chunk_bounds(seg, 20_000, threads) == [(0, 1000)]

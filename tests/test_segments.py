@@ -84,3 +84,11 @@ def test_rank_within_lexsort_fallback_agrees_with_the_packed_sort():
     seg = Segments.from_lengths(rng.integers(1, 80, 200))
     for key in (rng.random(seg.n_frames), np.round(rng.normal(size=seg.n_frames), 1)):
         np.testing.assert_array_equal(seg._rank_by_lexsort(key), seg.rank_within(key))
+
+
+def test_slice_equals_a_layout_built_from_the_slices_lengths():
+    seg = Segments.from_lengths([3, 1, 4, 2, 5], episode_indices=[7, 8, 9, 10, 11])
+    part = seg.slice(1, 4)
+    built = Segments.from_lengths([1, 4, 2], episode_indices=[8, 9, 10])
+    for field in ("lengths", "offsets", "seg", "t", "episode_indices"):
+        np.testing.assert_array_equal(getattr(part, field), getattr(built, field))

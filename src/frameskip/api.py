@@ -135,7 +135,8 @@ def score_and_prune_batch(
         action_scale = _action_scale(actions, cfg.importance.action_scaling)
 
     fields = ("avi", "vac", "tpi", "combined", "action_change", "gripper", "transitions")
-    bounds = _chunk_bounds(segments, CHUNK_FRAMES)
+    n_threads = max(1, threads or default_threads())
+    bounds = _chunk_bounds(segments, CHUNK_FRAMES, n_threads)
     if len(bounds) > 1:  # workers write their chunk of the scores in place
         out = {
             f: np.empty(segments.n_frames, dtype=bool if f == "transitions" else np.float64)
@@ -146,11 +147,7 @@ def score_and_prune_batch(
 
     def run(lo: int, hi: int) -> tuple[FrameScores | None, dict[float, RetainedView]]:
         a, b = int(segments.offsets[lo]), int(segments.offsets[hi])
-        part = (
-            segments
-            if len(bounds) == 1
-            else Segments.from_lengths(segments.lengths[lo:hi], segments.episode_indices[lo:hi])
-        )
+        part = segments if len(bounds) == 1 else segments.slice(lo, hi)
         scores = score_batch(
             actions[a:b],
             part,
@@ -159,6 +156,7 @@ def score_and_prune_batch(
             tpi_prior=tpi_prior,
             config=cfg,
             action_scale_=action_scale,
+            out=None if len(bounds) == 1 else {f: out[f][a:b] for f in fields},
         )
         views = prune_batch(
             scores.combined,
@@ -174,8 +172,6 @@ def score_and_prune_batch(
         if len(bounds) == 1:
             done = b
         else:
-            for f in fields:
-                out[f][a:b] = getattr(scores, f)
             with lock:
                 finished[0] += b - a
                 done = finished[0]
@@ -183,7 +179,7 @@ def score_and_prune_batch(
             progress(done)
         return (scores if len(bounds) == 1 else None), views
 
-    n_threads = min(threads or default_threads(), len(bounds))
+    n_threads = min(n_threads, len(bounds))
     if n_threads <= 1:
         parts = [run(lo, hi) for lo, hi in bounds]
     else:
@@ -197,11 +193,14 @@ def score_and_prune_batch(
     return BatchResult(scores=scores, views=_concat_views([v for _, v in parts], segments, ratios))
 
 
-def _chunk_bounds(segments: Segments, chunk_frames: int) -> list[tuple[int, int]]:
-    """Trajectory ranges [lo, hi) of about ``chunk_frames`` frames each."""
-    cuts = np.searchsorted(
-        segments.offsets, np.arange(chunk_frames, segments.n_frames, chunk_frames)
-    )
+def _chunk_bounds(segments: Segments, chunk_frames: int, threads: int = 1) -> list[tuple[int, int]]:
+    """Trajectory ranges [lo, hi) of at most about ``chunk_frames`` frames each, cut into a
+    multiple of ``threads`` equal parts (so that no thread is left with the tail alone)."""
+    n = segments.n_frames
+    per_round = chunk_frames * threads
+    parts = 1 if n <= chunk_frames else threads * -(-n // per_round)
+    size = -(-n // parts)
+    cuts = np.searchsorted(segments.offsets, np.arange(size, n, size))
     edges = np.unique(np.concatenate([[0], cuts, [segments.n_trajectories]]))
     return [(int(lo), int(hi)) for lo, hi in zip(edges[:-1], edges[1:])]
 

@@ -68,6 +68,7 @@ def score_batch(
     tpi_prior: ProgressPrior | None = None,
     config: FrameSkipConfig | str | None = None,
     action_scale_: np.ndarray | None = None,
+    out: dict[str, np.ndarray] | None = None,
 ) -> FrameScores:
     """Score many trajectories at once (no Python loop over frames or trajectories).
 
@@ -79,7 +80,10 @@ def score_batch(
         tpi_prior: the progress prior; None uses the config's Gaussian prior.
         action_scale_: per-dimension divisor (D,); None derives it from the config's
             ``action_scaling`` over the given actions.
+        out: (N,) arrays, one per :class:`FrameScores` field, to write the scores into
+            (a batch split across threads writes each part in place); None allocates.
     """
+    buffers = out if out is not None else {}
     cfg = resolve_config(config).importance
     actions = check_actions(actions)
     if actions.shape[0] != segments.n_frames:
@@ -95,21 +99,22 @@ def score_batch(
     if scale is not None:
         actions = actions / scale
 
-    change, raw_change = action_change(actions, segments)
+    change, raw_change = action_change(actions, segments, out=buffers.get("action_change"))
     avi_raw = avi(
         actions, segments, k=cfg.avi_window, lam=cfg.avi_lambda, changes=(change, raw_change)
     )
-    avi_n = segments.minmax(avi_raw, UNIFORM)
+    avi_n = segments.minmax(avi_raw, UNIFORM, out=buffers.get("avi"))
 
     if vac_raw is None:
-        vac_n = np.full(segments.n_frames, UNIFORM)
+        vac_n = buffers.get("vac", np.empty(segments.n_frames))
+        vac_n.fill(UNIFORM)
     else:
         vac_raw = check_vector(vac_raw, segments.n_frames, "vac_raw")
         check_finite(vac_raw, segments, "VAC value")
-        vac_n = segments.minmax(vac_raw, UNIFORM)
+        vac_n = segments.minmax(vac_raw, UNIFORM, out=buffers.get("vac"))
 
     prior = resolve_prior(tpi_prior, cfg)
-    tpi_n = tpi_normalised(segments, prior, UNIFORM)
+    tpi_n = tpi_normalised(segments, prior, UNIFORM, out=buffers.get("tpi"))
 
     base = np.zeros(segments.n_frames)
     for used, weight, comp in (
@@ -120,15 +125,24 @@ def score_batch(
         if used:
             base += weight * comp
 
+    g_out, transitions_out = buffers.get("gripper"), buffers.get("transitions")
     if dims is not None:
-        g, transitions = gripper_signal(raw_actions, segments, dims, cfg.gripper_transition_tol)
+        g, transitions = gripper_signal(
+            raw_actions,
+            segments,
+            dims,
+            cfg.gripper_transition_tol,
+            out=None if g_out is None or transitions_out is None else (g_out, transitions_out),
+        )
     else:
-        g = segments.minmax(change, 0.0)
-        transitions = np.zeros(segments.n_frames, dtype=bool)
+        g = segments.minmax(change, 0.0, out=g_out)
+        transitions = buffers.get("transitions", np.empty(segments.n_frames, dtype=bool))
+        transitions.fill(False)
+    combined = buffers.get("combined", base)
     if cfg.gripper_factor:
-        combined = (base + cfg.gripper_floor) * (1.0 + cfg.gripper_boost * g)
-    else:
-        combined = base
+        np.multiply(base + cfg.gripper_floor, 1.0 + cfg.gripper_boost * g, out=combined)
+    elif combined is not base:
+        combined[:] = base
     return FrameScores(
         segments=segments,
         avi=avi_n,

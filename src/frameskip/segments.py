@@ -63,6 +63,18 @@ class Segments:
         t -= np.repeat(offsets[:-1], lengths)
         return cls(lengths=lengths, offsets=offsets, seg=seg, t=t, episode_indices=episodes)
 
+    def slice(self, lo: int, hi: int) -> Segments:
+        """The layout of trajectories ``lo .. hi-1`` alone (their frames renumbered from 0);
+        ``t`` is a view of this layout's."""
+        a, b = int(self.offsets[lo]), int(self.offsets[hi])
+        return Segments(
+            lengths=self.lengths[lo:hi],
+            offsets=self.offsets[lo : hi + 1] - a,
+            seg=self.seg[a:b] - lo,
+            t=self.t[a:b],
+            episode_indices=self.episode_indices[lo:hi],
+        )
+
     @property
     def n_frames(self) -> int:
         return int(self.offsets[-1])
@@ -85,8 +97,10 @@ class Segments:
         e = int(self.seg[flat_index])
         return int(self.episode_indices[e]), int(self.t[flat_index])
 
-    def minmax(self, x: np.ndarray, uniform: float = 1.0) -> np.ndarray:
-        """Min-max normalise x (N,) within each trajectory to [0, 1].
+    def minmax(
+        self, x: np.ndarray, uniform: float = 1.0, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Min-max normalise x (N,) within each trajectory to [0, 1] (into ``out`` if given).
 
         A trajectory whose values are constant (max - min <= 1e-12 * max(1, |max|, |min|))
         gets the value ``uniform`` on every frame.
@@ -96,7 +110,7 @@ class Segments:
         span = hi - lo
         constant = span <= 1e-12 * np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))
         span[constant] = 1.0
-        out = x - self.per_frame(lo)
+        out = np.subtract(x, self.per_frame(lo), out=out)
         out /= self.per_frame(span)
         if constant.any():
             out[self.per_frame(constant)] = uniform
@@ -121,7 +135,7 @@ class Segments:
         key = np.asarray(key, dtype=np.float64)
         if layout is None:
             return self._rank_by_lexsort(key)
-        key_bits, t_bits, position_words, block_start = layout
+        key_bits, t_bits, position_words, block_start, timesteps = layout
         words = (key + 0.0).view(np.uint64)  # a fresh buffer; -0.0 becomes 0.0
         # Descending float order as unsigned integers: with no negative key, all bits
         # inverted; else all but the sign bit of non-negative keys, negative keys as they are.
@@ -146,7 +160,7 @@ class Segments:
             same[tied] = True
             self._resolve_truncation_ties(key, frame, same)
         rank = np.empty(n, dtype=self.rank_dtype)
-        rank[frame] = self.t
+        rank[frame] = timesteps
         return rank
 
     @property
@@ -155,10 +169,10 @@ class Segments:
         small = self.n_frames == 0 or int(self.lengths.max()) < 2**31
         return np.dtype(np.int32 if small else np.int64)
 
-    def _rank_layout(self) -> tuple[int, int, np.ndarray, np.ndarray] | None:
+    def _rank_layout(self) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray] | None:
         """(key bits, timestep bits, trajectory|timestep words (N,), block start per frame
-        (N,)) for :meth:`rank_within`, computed once per layout; None if under 24 bits
-        would be left for the key."""
+        (N,), ``t`` as :attr:`rank_dtype` (N,)) for :meth:`rank_within`, computed once per
+        layout; None if under 24 bits would be left for the key."""
         cached = self.__dict__.get("_rank_layout_cache", False)
         if cached is not False:
             return cached
@@ -169,7 +183,8 @@ class Segments:
         if key_bits >= 24:
             words = self.seg.astype(np.uint64) << np.uint64(64 - seg_bits)
             words |= self.t.astype(np.uint64)
-            layout = (key_bits, t_bits, words, np.arange(self.n_frames) - self.t)
+            block_start = np.arange(self.n_frames) - self.t
+            layout = (key_bits, t_bits, words, block_start, self.t.astype(self.rank_dtype))
         object.__setattr__(self, "_rank_layout_cache", layout)
         return layout
 

@@ -86,3 +86,20 @@ def test_tpi_normalised_equals_the_per_frame_computation_exactly(lengths, prior)
     seg = Segments.from_lengths(lengths)
     expect = seg.minmax(tpi_raw(seg, prior), 0.25)
     np.testing.assert_array_equal(tpi_normalised(seg, prior, 0.25), expect)
+
+
+class _UnhashablePrior(GaussianPrior):
+    __hash__ = None  # type: ignore[assignment]
+
+
+def test_tpi_normalised_without_the_table_gives_the_same_values(monkeypatch):
+    import frameskip.cues.tpi as tpi_module
+
+    seg = Segments.from_lengths([9, 3, 9, 1, 30, 3])
+    expect = seg.minmax(tpi_raw(seg, GaussianPrior(0.3)), 1.0)
+    np.testing.assert_array_equal(tpi_normalised(seg, _UnhashablePrior(0.3), 1.0), expect)
+    monkeypatch.setattr(tpi_module, "TABLE_VALUES", 40)  # the table cannot hold these lengths
+    np.testing.assert_array_equal(tpi_normalised(seg, GaussianPrior(0.3), 1.0), expect)
+    monkeypatch.setattr(tpi_module, "TABLE_VALUES", 60)  # it can after starting afresh
+    np.testing.assert_array_equal(tpi_normalised(seg, GaussianPrior(0.3), 1.0), expect)
+    assert tpi_module._table_size() <= 60

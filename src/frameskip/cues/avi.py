@@ -46,19 +46,23 @@ def lag_square_norms(actions: np.ndarray, lag: int, out: np.ndarray | None = Non
     return out
 
 
-def action_change(actions: np.ndarray, segments: Segments) -> tuple[np.ndarray, np.ndarray]:
+def action_change(
+    actions: np.ndarray, segments: Segments, out: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Norm of the action difference to the previous frame, per frame.
 
     Args:
         actions: (N, D) float64, trajectories concatenated.
+        out: (N,) array to hold ``raw``, if given.
     Returns:
         ``(padded, raw)``, both (N,): ``raw[t] = ||a_t - a_{t-1}||`` with ``raw[0] = 0``;
         ``padded`` equals raw except that frame 0 takes frame 1's value (0 when T = 1).
     """
     n = segments.n_frames
-    raw = np.zeros(n)
+    raw = np.empty(n) if out is None else out
+    raw[:1] = 0.0
     if n > 1:
-        raw[1:] = np.sqrt(lag_square_norms(actions, 1))
+        np.sqrt(lag_square_norms(actions, 1, out=raw[1:]), out=raw[1:])
     starts = segments.starts
     raw[starts] = 0.0
     padded = raw.copy()
@@ -82,16 +86,16 @@ def lookahead_mean_variance(
     for lag in range(1, k):
         sq = np.zeros(n + k)
         if lag == 1 and change is not None:
-            sq[: n - 1] = np.square(change[1:])
+            np.square(change[1:], out=sq[: n - 1])
         elif n > lag:
             lag_square_norms(actions, lag, out=sq[: n - lag])
         lag_sq.append(sq)
     # Full windows: pairs (t+i, t+i+lag), i = 1 .. k - lag.
-    total = np.zeros(n)
+    var = np.zeros(n)
     for lag, sq in enumerate(lag_sq, start=1):
         for i in range(1, k - lag + 1):
-            total += sq[i : i + n]
-    var = total / (k * k * d)
+            var += sq[i : i + n]
+    var /= k * k * d
     # Truncated windows near each trajectory's end: recompute those few rows.
     short = _rows_near_end(segments, k)
     if short.size:
@@ -131,4 +135,7 @@ def avi(
     ``changes`` is the ``(padded, raw)`` pair of :func:`action_change` when already computed.
     """
     padded, raw = action_change(actions, segments) if changes is None else changes
-    return padded + lam * lookahead_mean_variance(actions, segments, k, change=raw)
+    out = lookahead_mean_variance(actions, segments, k, change=raw)
+    out *= lam
+    out += padded
+    return out

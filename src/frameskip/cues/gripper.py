@@ -14,15 +14,17 @@ import numpy as np
 from frameskip.segments import Segments
 
 
-def _dim_change(column: np.ndarray, segments: Segments) -> np.ndarray:
+def _dim_change(
+    column: np.ndarray, segments: Segments, out: np.ndarray | None = None
+) -> np.ndarray:
     """``g_j(t)`` of one action column (N,): |change| over the trajectory's range, 0 at t = 0
-    and on a constant column."""
+    and on a constant column (into ``out`` if given)."""
     column = np.ascontiguousarray(column)
     lo = np.minimum.reduceat(column, segments.starts)
     span = np.maximum.reduceat(column, segments.starts)
     span -= lo
     span[span <= 0] = np.inf  # a constant column: every change divides to 0
-    change = np.empty(column.size)
+    change = np.empty(column.size) if out is None else out
     change[0] = 0.0
     np.subtract(column[1:], column[:-1], out=change[1:])
     np.abs(change, out=change)
@@ -44,10 +46,17 @@ def gripper_transitions(
 
 
 def gripper_signal(
-    actions: np.ndarray, segments: Segments, dims: tuple[int, ...], tol: float
+    actions: np.ndarray,
+    segments: Segments,
+    dims: tuple[int, ...],
+    tol: float,
+    out: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(g, transitions)`` in one pass; see :func:`gripper_change`, :func:`gripper_transitions`."""
-    g = _dim_change(actions[:, dims[0]], segments)
+    """``(g, transitions)`` in one pass; see :func:`gripper_change`, :func:`gripper_transitions`.
+
+    ``out``: an (N,) float64 and an (N,) bool array to hold them, if given.
+    """
+    g = _dim_change(actions[:, dims[0]], segments, out=None if out is None else out[0])
     for j in dims[1:]:
         np.maximum(g, _dim_change(actions[:, j], segments), out=g)
-    return g, g > tol
+    return g, np.greater(g, tol, out=None if out is None else out[1])

@@ -112,21 +112,50 @@ def tpi_raw(segments: Segments, prior: ProgressPrior) -> np.ndarray:
     return np.divide(q, peak, out=np.zeros_like(q), where=peak > 0)
 
 
-def tpi_normalised(segments: Segments, prior: ProgressPrior, uniform: float) -> np.ndarray:
-    """:func:`tpi_raw` min-max normalised within each trajectory: (N,).
+TABLE_VALUES = 1 << 21
+"""Most values :func:`tpi_normalised` keeps in its per-length tables (16 MiB); when a call
+would exceed it the tables start afresh."""
 
-    The values depend on the trajectory length only, so when lengths repeat they are
-    computed once per distinct length and gathered (the same numbers, fewer evaluations of
-    the prior). ``uniform`` is the value of a constant (one-frame) trajectory.
+_tables: dict[tuple[Any, float], dict[int, np.ndarray]] = {}
+
+
+def tpi_normalised(
+    segments: Segments, prior: ProgressPrior, uniform: float, out: np.ndarray | None = None
+) -> np.ndarray:
+    """:func:`tpi_raw` min-max normalised within each trajectory: (N,) (into ``out`` if given).
+
+    The values depend on the trajectory length only, so for a hashable prior (the built-in
+    ones) they are computed once per distinct length, kept in a bounded per-process table
+    and gathered: the same numbers, without evaluating the prior on every frame.
+    ``uniform`` is the value of a constant (one-frame) trajectory.
     """
+    try:
+        table = _tables.setdefault((prior, uniform), {})
+    except TypeError:  # an unhashable prior: evaluate it on every frame
+        return segments.minmax(tpi_raw(segments, prior), uniform, out=out)
     lengths, inverse = np.unique(segments.lengths, return_inverse=True)
-    if 2 * int(lengths.sum()) > segments.n_frames:  # few repeats: evaluate every frame
-        return segments.minmax(tpi_raw(segments, prior), uniform)
-    table_layout = Segments.from_lengths(lengths)
-    table = table_layout.minmax(tpi_raw(table_layout, prior), uniform)
-    index = segments.per_frame(table_layout.starts[inverse])
+    missing = [int(n) for n in lengths if int(n) not in table]
+    if missing:
+        if sum(missing) + _table_size() > TABLE_VALUES:
+            _tables.clear()
+            if int(lengths.sum()) > TABLE_VALUES:  # too many distinct lengths to keep
+                return segments.minmax(tpi_raw(segments, prior), uniform, out=out)
+            table = _tables.setdefault((prior, uniform), {})
+            missing = [int(n) for n in lengths]
+        layout = Segments.from_lengths(missing)
+        values = layout.minmax(tpi_raw(layout, prior), uniform)
+        for i, n in enumerate(missing):
+            table[n] = values[layout.offsets[i] : layout.offsets[i + 1]]
+    flat = np.concatenate([table[int(n)] for n in lengths])
+    starts = np.zeros(lengths.size, dtype=np.int64)
+    np.cumsum(lengths[:-1], out=starts[1:])
+    index = segments.per_frame(starts[inverse])
     index += segments.t
-    return table[index]
+    return np.take(flat, index, out=out)
+
+
+def _table_size() -> int:
+    return sum(len(v) for table in list(_tables.values()) for v in list(table.values()))
 
 
 # -- priors by name (``importance.tpi_prior``) ----------------------------------------------
