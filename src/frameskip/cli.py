@@ -503,7 +503,7 @@ def materialize(cache_dir, ratio, cameras, size, delta_indices, dataset, out, fo
     default="full",
     show_default=True,
     help="full: structure + every array's checksum; structure: all invariants, no "
-    "checksums; headers: manifest, file sizes, dtypes, shapes, episode tables.",
+    "checksums; headers: manifest, file sizes, dtypes, shapes (no array read).",
 )
 def verify(cache_dir, level):
     """Check a cache: its manifest schema, every array's layout and invariants, and (full)

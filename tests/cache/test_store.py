@@ -327,3 +327,21 @@ def test_a_recorded_dtype_that_is_not_the_layouts_is_refused(cache_copy, name, v
     file.write_text(json.dumps(manifest))
     with pytest.raises(CacheError, match=name.removesuffix(".npy")):
         Cache.load(cache_copy)
+
+
+def test_headers_level_reads_no_array_content_and_structure_checks_the_episode_tables(
+    cache_copy,
+):
+    # Same size and header, garbage values: only a level that reads the values can tell.
+    file = array_file(cache_copy, "episodes")
+    raw = bytearray(file.read_bytes())
+    header = len(raw) - 8 * np.load(file).size
+    raw[header:] = np.random.default_rng(0).bytes(len(raw) - header)
+    file.write_bytes(bytes(raw))
+    opened = Cache.load(cache_copy, verify="headers")
+    assert opened.num_frames == Cache.load(cache_copy, verify="headers").num_frames
+    for level in ("structure", "full"):
+        with pytest.raises(CacheError, match="episodes.npy"):
+            Cache.load(cache_copy, verify=level)
+    with pytest.raises(CacheError, match="episodes.npy is not strictly ascending"):
+        opened.verify("structure")

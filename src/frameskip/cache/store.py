@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -42,12 +43,15 @@ logger = logging.getLogger(__name__)
 VERIFY_LEVELS = ("full", "structure", "headers")
 """What :meth:`Cache.load` checks.
 
-* ``headers``: the manifest schema, that every array file is a regular file (no links),
-  its size, dtype and shape as the manifest records them, and the O(E) episode tables.
-* ``structure`` (adds, vectorised, O(N)): offsets monotone and ending at the frame count,
-  retained frames ascending within each episode and inside its range, every episode's
-  retained count equal to what the pruning rule gives (``K_r``, or its forced-set size),
-  achieved ratios, finite scores in their ranges.
+* ``headers`` (O(1): no array is read): the manifest schema, that every array file is a
+  regular file (no links), its size, dtype and shape as the manifest records them and
+  consistent with the other arrays'. For a cache already verified by another process (a
+  DataLoader worker reopening its parent's cache, refused if it was rebuilt since).
+* ``structure`` (adds, vectorised, O(E) + O(N)): the episode tables (ids ascending, lengths
+  summing to the frame count, disjoint ranges), offsets monotone and ending at the frame
+  count, retained frames ascending within each episode and inside its range, every
+  episode's retained count equal to what the pruning rule gives (``K_r``, or its
+  forced-set size), achieved ratios, finite scores in their ranges.
 * ``full`` (the default; adds): every array's xxh3-128 checksum against the manifest.
 """
 
@@ -111,8 +115,14 @@ class Cache:
             )
         self._ratio_arrays.update(extra or {})
         self._views: dict[float, RetainedView] = {}
-        self._offsets = np.zeros(self.lengths.size + 1, dtype=np.int64)
-        np.cumsum(self.lengths, out=self._offsets[1:])
+
+    @cached_property
+    def _episode_offsets(self) -> np.ndarray:
+        """(E + 1,) int64: episode e's frames are ``[offsets[e], offsets[e + 1])`` of the
+        flat score arrays (computed on first use, so that opening stays O(1))."""
+        offsets = np.zeros(self.lengths.size + 1, dtype=np.int64)
+        np.cumsum(self.lengths, out=offsets[1:])
+        return offsets
 
     @property
     def generation_path(self) -> Path:
@@ -154,7 +164,7 @@ class Cache:
 
     @property
     def num_frames(self) -> int:
-        return int(self._offsets[-1])
+        return int(self._score_arrays["combined"].shape[0])
 
     @property
     def num_episodes(self) -> int:
@@ -224,7 +234,7 @@ class Cache:
     def scores(self, episode_index: int) -> FrameScores:
         """Stored per-frame scores of one episode (arrays of length T)."""
         pos = self.position(episode_index)
-        lo, hi = int(self._offsets[pos]), int(self._offsets[pos + 1])
+        lo, hi = int(self._episode_offsets[pos]), int(self._episode_offsets[pos + 1])
         one = Segments.from_lengths([hi - lo], [episode_index])
         return FrameScores(segments=one, **{f: self._score_arrays[f][lo:hi] for f in SCORE_FIELDS})
 
@@ -316,6 +326,7 @@ class Cache:
         """Check this cache again at ``level`` (see :data:`VERIFY_LEVELS`); CacheError."""
         _check_level(level)
         if level in ("structure", "full"):
+            _check_episode_tables(self)
             check_structure(self)
         if level == "full":
             check_checksums(self)
@@ -397,8 +408,8 @@ def open_generation(root: Path, generation: str, verify: str = "full") -> Cache:
         arrays[name] = _map_array(gen, name, files[f"{name}.npy"])
     _check_shapes(gen, manifest, arrays)
     cache = Cache(root, generation, manifest, arrays)
-    _check_episode_tables(cache)
     if verify in ("structure", "full"):
+        _check_episode_tables(cache)
         check_structure(cache)
     if verify == "full":
         check_checksums(cache)
