@@ -108,3 +108,23 @@ def test_chunks_cover_every_trajectory_once_in_a_multiple_of_the_threads(threads
     sizes = [int(seg.offsets[hi] - seg.offsets[lo]) for lo, hi in bounds]
     assert max(sizes) <= 1200 and max(sizes) - min(sizes) <= 20  # cuts fall between trajectories
     assert api._chunk_bounds(seg, 20_000, threads) == [(0, 1000)]
+
+
+def test_scores_out_buffers_receive_the_scores(monkeypatch):
+    data = make_set(30, seed=5)
+    n = int(data.lengths.sum())
+    fresh = frameskip.score_and_prune_batch(data.actions, data.lengths, [0.2], gripper_dims=[6])
+    fields = ("avi", "vac", "tpi", "combined", "action_change", "gripper", "transitions")
+    buffers = {f: np.full(n + 7, 5, dtype=bool if f == "transitions" else float) for f in fields}
+    monkeypatch.setattr(api, "CHUNK_FRAMES", 400)  # the threaded path writes parts in place
+    got = frameskip.score_and_prune_batch(
+        data.actions, data.lengths, [0.2], gripper_dims=[6], scores_out=buffers, threads=2
+    )
+    np.testing.assert_array_equal(got[0.2].indices, fresh[0.2].indices)
+    for f in fields:
+        assert np.shares_memory(getattr(got.scores, f), buffers[f])
+        np.testing.assert_array_equal(getattr(got.scores, f), getattr(fresh.scores, f))
+    with pytest.raises(ValueError, match=r"scores_out\['avi'\] must be a 1-D float64 array"):
+        frameskip.score_and_prune_batch(
+            data.actions, data.lengths, [0.2], scores_out={"avi": np.zeros(3)}
+        )

@@ -102,6 +102,7 @@ def score_and_prune_batch(
     action_scale: np.ndarray | None = None,
     threads: int | None = None,
     progress: Callable[[int], None] | None = None,
+    scores_out: dict[str, np.ndarray] | None = None,
 ) -> BatchResult:
     """Score and prune many trajectories for several ratios in one vectorised pass.
 
@@ -115,6 +116,10 @@ def score_and_prune_batch(
         threads: worker threads over chunks of whole trajectories (default: usable CPUs).
             Results do not depend on it.
         progress: called with the number of frames finished so far, after each chunk.
+        scores_out: arrays of at least N entries, one per :class:`FrameScores` field
+            (float64; bool for ``transitions``), that receive the scores instead of fresh
+            arrays (a caller scoring chunk after chunk reuses them); the result's scores
+            are views of them.
     Returns:
         :class:`BatchResult`; equal to ``prune(score_trajectory(...))`` per trajectory when
         ``action_scale`` is given (or scaling is ``none``).
@@ -137,11 +142,7 @@ def score_and_prune_batch(
     fields = ("avi", "vac", "tpi", "combined", "action_change", "gripper", "transitions")
     n_threads = max(1, threads or default_threads())
     bounds = _chunk_bounds(segments, CHUNK_FRAMES, n_threads)
-    if len(bounds) > 1:  # workers write their chunk of the scores in place
-        out = {
-            f: np.empty(segments.n_frames, dtype=bool if f == "transitions" else np.float64)
-            for f in fields
-        }
+    out = _score_buffers(fields, segments.n_frames, scores_out)
 
     lock, finished = threading.Lock(), [0]
 
@@ -156,7 +157,7 @@ def score_and_prune_batch(
             tpi_prior=tpi_prior,
             config=cfg,
             action_scale_=action_scale,
-            out=None if len(bounds) == 1 else {f: out[f][a:b] for f in fields},
+            out={f: out[f][a:b] for f in fields},
         )
         views = prune_batch(
             scores.combined,
@@ -191,6 +192,26 @@ def score_and_prune_batch(
         return BatchResult(scores=scores, views=views)
     scores = FrameScores(segments=segments, **out)
     return BatchResult(scores=scores, views=_concat_views([v for _, v in parts], segments, ratios))
+
+
+def _score_buffers(
+    fields: Sequence[str], n: int, given: dict[str, np.ndarray] | None
+) -> dict[str, np.ndarray]:
+    """(N,) arrays for the score fields: the first N entries of ``given``'s, else fresh."""
+    out: dict[str, np.ndarray] = {}
+    for f in fields:
+        dtype = np.dtype(bool if f == "transitions" else np.float64)
+        buffer = None if given is None else given.get(f)
+        if buffer is None:
+            out[f] = np.empty(n, dtype=dtype)
+        elif buffer.dtype != dtype or buffer.ndim != 1 or buffer.shape[0] < n:
+            raise ValueError(
+                f"scores_out[{f!r}] must be a 1-D {dtype} array of at least {n} entries, "
+                f"got {buffer.dtype} {buffer.shape}"
+            )
+        else:
+            out[f] = buffer[:n]
+    return out
 
 
 def _chunk_bounds(segments: Segments, chunk_frames: int, threads: int = 1) -> list[tuple[int, int]]:

@@ -521,3 +521,18 @@ def test_v30_chunks_end_at_file_boundaries_and_cover_every_episode(tmp_path, pic
     assert all(len(i) % 3 == 0 for i in ids[:-1])  # whole files of 3 episodes
     whole = source.read_actions()
     np.testing.assert_array_equal(np.concatenate([c.actions for c in chunks]), whole.actions)
+
+
+def test_v30_chunks_in_reused_buffers_hold_the_same_actions_and_alternate(tmp_path, pick_place):
+    root = write_lerobot_v30_dataset(tmp_path / "ds", pick_place, episodes_per_file=2)
+    source = open_source(root)
+    lengths = [len(e["actions"]) for e in pick_place]
+    fresh = [c.actions.copy() for c in source.iter_action_chunks(max_frames=sum(lengths[:2]))]
+    assert len(fresh) >= 3
+    seen = []
+    for k, chunk in enumerate(source.iter_action_chunks(sum(lengths[:2]), reuse_buffers=True)):
+        np.testing.assert_array_equal(chunk.actions, fresh[k])
+        assert chunk.actions.dtype == np.float64 and chunk.actions.flags.c_contiguous
+        seen.append(chunk.actions)
+    # Chunk k reuses chunk k-2's memory, never chunk k-1's.
+    assert np.shares_memory(seen[0], seen[2]) and not np.shares_memory(seen[1], seen[2])

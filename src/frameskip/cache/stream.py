@@ -33,7 +33,6 @@ from frameskip.cache.build import (
 from frameskip.cache.format import SCORE_FIELDS, array_dtype, describe_file, ratio_key
 from frameskip.cache.store import BuildTimings, Cache
 from frameskip.prune import RetainedView
-from frameskip.segments import Segments, check_finite
 from frameskip.sources.base import ActionDigest, ActionTable
 
 
@@ -60,7 +59,9 @@ def stream_build(
         done = 0
         with ThreadPoolExecutor(1) as hasher:  # the fingerprint hashes beside the scoring
             pending = None
-            chunks = source.iter_action_chunks(chunk_frames)
+            # Two alternating buffers suffice: a chunk is hashed and scored before the one
+            # after the next is read.
+            chunks = source.iter_action_chunks(chunk_frames, reuse_buffers=True)
             while True:
                 start = time.perf_counter()
                 chunk = next(chunks, None)
@@ -78,6 +79,7 @@ def stream_build(
                     req.ratios,
                     **inputs.kwargs(chunk),
                     threads=threads,
+                    scores_out=writer.score_buffers(chunk.num_frames),
                 )
                 writer.add(chunk, result)
                 timings.score += time.perf_counter() - start
@@ -118,7 +120,8 @@ def _layout(source) -> ActionTable:
 
 
 def _check_chunk(chunk: ActionTable, layout: ActionTable, pos: int, name: str) -> None:
-    """A chunk holds the next episodes of the layout, with finite actions."""
+    """A chunk holds the next episodes of the layout (its actions are checked finite by the
+    scoring, which names the episode and frame)."""
     n = chunk.num_episodes
     ids, lengths = layout.episode_indices[pos : pos + n], layout.lengths[pos : pos + n]
     if not (np.array_equal(chunk.episode_indices, ids) and np.array_equal(chunk.lengths, lengths)):
@@ -127,9 +130,10 @@ def _check_chunk(chunk: ActionTable, layout: ActionTable, pos: int, name: str) -
             "the dataset's episode metadata (ids or lengths); expected consecutive episodes "
             f"{ids[:3].tolist()}..."
         )
-    check_finite(
-        chunk.actions, Segments.from_lengths(chunk.lengths, chunk.episode_indices), "action"
-    )
+
+
+_WRITE_BLOCK = 1 << 18
+"""Elements converted per write step of :class:`_StreamWriter`."""
 
 
 class _StreamWriter:
@@ -157,21 +161,46 @@ class _StreamWriter:
             self.raw[r] = open(folder / "frames.raw", "wb")  # noqa: SIM115 - closed in finish
         self.episode_pos = 0
         self.frame_pos = 0
+        self._buffer: np.ndarray | None = None
+        self._scores_out: dict[str, np.ndarray] | None = None
 
     def add(self, chunk: ActionTable, result) -> None:
         b = self.frame_pos + chunk.num_frames
         p, q = self.episode_pos, self.episode_pos + chunk.num_episodes
         for name, fh in self.scores.items():
-            values = np.asarray(getattr(result.scores, name), dtype=array_dtype(f"scores/{name}"))
-            fh.write(np.ascontiguousarray(values).tobytes())
+            self._write(fh, getattr(result.scores, name), array_dtype(f"scores/{name}"))
         for r in self.ratios:
             view = result.views[r]
             counts = np.diff(view.offsets)
             frames = view.indices + np.repeat(chunk.global_from, counts)
-            self.raw[r].write(np.ascontiguousarray(frames, dtype=self.frames_dtype).tobytes())
+            self._write(self.raw[r], frames, np.dtype(self.frames_dtype))
             self.counts[r][p:q] = counts
             self.achieved[r][p:q] = view.achieved
         self.frame_pos, self.episode_pos = b, q
+
+    def score_buffers(self, n: int) -> dict[str, np.ndarray]:
+        """Arrays of at least ``n`` entries for the next chunk's scores, reused from chunk to
+        chunk (each chunk's scores are written out before the next is scored)."""
+        if self._scores_out is None or self._scores_out["combined"].shape[0] < n:
+            self._scores_out = {
+                f: np.empty(n, dtype=bool if f == "transitions" else np.float64)
+                for f in SCORE_FIELDS
+            }
+        return self._scores_out
+
+    def _write(self, fh, values: np.ndarray, dtype: np.dtype) -> None:
+        """Append ``values`` as ``dtype`` to ``fh``: as they are when the dtype matches, else
+        converted block by block through one reused buffer (no chunk-sized copy)."""
+        if values.dtype == dtype and values.flags.c_contiguous:
+            fh.write(values.data)
+            return
+        if self._buffer is None or self._buffer.dtype != dtype:
+            self._buffer = np.empty(_WRITE_BLOCK, dtype=dtype)
+        for lo in range(0, values.shape[0], _WRITE_BLOCK):
+            part = values[lo : lo + _WRITE_BLOCK]
+            block = self._buffer[: part.shape[0]]
+            np.copyto(block, part, casting="same_kind")
+            fh.write(block.data)
 
     def finish(self) -> tuple[dict[str, dict], dict[float, RetainedView]]:
         """Flush and close everything; the ``files`` entries and per-ratio views (offsets

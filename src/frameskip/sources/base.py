@@ -335,10 +335,18 @@ class TrajectorySource(abc.ABC):
         """``(E,)`` int64 episode ids, ascending."""
         return np.asarray([e.episode_index for e in self.episodes()], dtype=np.int64)
 
-    def iter_action_chunks(self, max_frames: int = 1 << 22) -> Iterator[ActionTable]:
+    def iter_action_chunks(
+        self, max_frames: int = 1 << 22, reuse_buffers: bool = False
+    ) -> Iterator[ActionTable]:
         """The actions of every episode in ascending id order, as tables of consecutive
         episodes holding at most ``max_frames`` frames each (one episode when longer), so
-        a whole dataset can be processed in bounded memory."""
+        a whole dataset can be processed in bounded memory.
+
+        ``reuse_buffers=True`` lets a source read the chunks into two buffers that
+        alternate (fewer fresh pages: faster where first-touching memory is slow); a
+        chunk's ``actions`` then stay valid only until the chunk after the next one is
+        requested. Sources without buffers ignore it.
+        """
         ids: list[int] = []
         frames = 0
         for info in self.episodes():
@@ -361,7 +369,8 @@ class TrajectorySource(abc.ABC):
         """
         if self._fingerprint_cache is None:
             digest = ActionDigest(self, self.num_frames if table is None else table.num_frames)
-            for chunk in [table] if table is not None else self.iter_action_chunks():
+            chunks = [table] if table is not None else self.iter_action_chunks(reuse_buffers=True)
+            for chunk in chunks:
                 digest.update(chunk)
             self._fingerprint_cache = digest.details()
         return dict(self._fingerprint_cache)

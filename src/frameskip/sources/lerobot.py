@@ -166,10 +166,14 @@ def _feature_width(feature: dict, key: str, where: str) -> int:
 # --------------------------------------------------------------------------- arrow helpers
 
 
-def _to_matrix(col, name: str, width: int | None, where: str) -> np.ndarray:
+def _to_matrix(
+    col, name: str, width: int | None, where: str, out: np.ndarray | None = None
+) -> np.ndarray:
     """Convert a (chunked) list / fixed-size-list / numeric column to ``(n, w)`` float64.
 
-    No Python loop over rows: each chunk's child values are viewed through numpy.
+    No Python loop over rows: each chunk's child values are viewed through numpy. ``out``,
+    a float64 buffer of at least ``n`` rows (of the column's width), receives the values
+    (its first ``n`` rows are returned) instead of a fresh array.
     """
     pa, _, _, _ = _pa()
     t = col.type
@@ -185,7 +189,7 @@ def _to_matrix(col, name: str, width: int | None, where: str) -> np.ndarray:
     if col.null_count:
         raise SourceError(f"{where}: column {name!r} has {col.null_count} null rows")
     n = len(col)
-    out: np.ndarray | None = None
+    matrix: np.ndarray | None = None
     pos = 0
     for chunk in col.chunks:
         m = len(chunk)
@@ -195,22 +199,26 @@ def _to_matrix(col, name: str, width: int | None, where: str) -> np.ndarray:
             vals = chunk.to_numpy(zero_copy_only=False).reshape(m, 1)
         else:
             vals = _list_chunk_values(chunk, is_list, name, where, pos)
-        if out is None:
-            out = np.empty((n, vals.shape[1]), dtype=np.float64)
-        elif vals.shape[1] != out.shape[1]:
+        if matrix is None:
+            w = vals.shape[1]
+            if out is not None and out.shape[0] >= n and out.shape[1] == w:
+                matrix = out[:n]
+            else:
+                matrix = np.empty((n, w), dtype=np.float64)
+        elif vals.shape[1] != matrix.shape[1]:
             raise SourceError(
-                f"{where}: column {name!r} changes width from {out.shape[1]} to {vals.shape[1]}"
+                f"{where}: column {name!r} changes width from {matrix.shape[1]} to {vals.shape[1]}"
             )
-        out[pos : pos + m] = vals
+        matrix[pos : pos + m] = vals
         pos += m
-    if out is None:
-        out = np.empty((0, width or 0), dtype=np.float64)
-    if width is not None and n and out.shape[1] != width:
+    if matrix is None:
+        matrix = np.empty((0, width or 0), dtype=np.float64)
+    if width is not None and n and matrix.shape[1] != width:
         raise SourceError(
-            f"{where}: column {name!r} has {out.shape[1]} values per row but meta/info.json "
-            f"declares shape [{width}]"
+            f"{where}: column {name!r} has {matrix.shape[1]} values per row but "
+            f"meta/info.json declares shape [{width}]"
         )
-    return out
+    return matrix
 
 
 def _list_chunk_values(chunk, is_list: bool, name: str, where: str, pos: int) -> np.ndarray:
@@ -418,11 +426,13 @@ class _LeRobotSource(IndexedSource):
         sel: np.ndarray,
         needs_filter: bool,
         keys: Sequence[str],
+        action_out: np.ndarray | None = None,
     ) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """Read ``keys`` for episodes ``sel`` from ``files``; rows sorted by episode.
 
         Returns the column matrices and ``(E + 1,)`` row offsets, after checking that
-        every episode's row count matches its metadata length.
+        every episode's row count matches its metadata length. ``action_out``: a buffer
+        for the action column (see :func:`_to_matrix`).
         """
         pa, pc, _, _ = _pa()
         where = self._where(files)
@@ -436,7 +446,8 @@ class _LeRobotSource(IndexedSource):
         cols: dict[str, np.ndarray] = {}
         for k in keys:
             width = _feature_width(self.features[k], k, str(self.root))
-            cols[k] = _to_matrix(table[k], k, width, where)
+            out = action_out if k == self.action_key else None
+            cols[k] = _to_matrix(table[k], k, width, where, out=out)
         index = _to_int(table["index"], "index", where) if "index" in table.column_names else None
         if ep.size > 1 and np.any(ep[1:] < ep[:-1]):
             order = np.argsort(ep, kind="stable")
@@ -493,13 +504,19 @@ class _LeRobotSource(IndexedSource):
                 f"index {int(first[bad[0]])}"
             )
 
-    def read_actions(self, episodes: Sequence[int] | None = None) -> ActionTable:
+    def read_actions(
+        self, episodes: Sequence[int] | None = None, *, out: np.ndarray | None = None
+    ) -> ActionTable:
+        """As the base; ``out``, a float64 buffer of at least N rows, may hold the actions
+        (the table's ``actions`` is then a view of it)."""
         t0 = time.perf_counter()
         sel, pos = self._select(episodes)
         groups = self._file_groups(sel)
         files = [f for g in groups for f in g[0]]
         needs_filter = any(g[2] for g in groups)
-        cols, offsets = self._read_group(files, sel, needs_filter, [self.action_key])
+        cols, offsets = self._read_group(
+            files, sel, needs_filter, [self.action_key], action_out=out
+        )
         table = self._action_table(cols[self.action_key], sel, pos)  # lengths were checked
         logger.debug(
             "%s: read %d actions of %d episodes from %d files in %.3fs",
@@ -615,22 +632,31 @@ class LeRobotV30Source(_LeRobotSource):
             raise DatasetNotFoundError(f"{self.root}: no parquet files under {self.root / 'data'}")
         return files
 
-    def iter_action_chunks(self, max_frames: int = 1 << 22) -> Iterator[ActionTable]:
+    def iter_action_chunks(
+        self, max_frames: int = 1 << 22, reuse_buffers: bool = False
+    ) -> Iterator[ActionTable]:
         """As the base, but chunks end at data-file boundaries, so every file is read once
         and whole (no row filtering); a file larger than ``max_frames`` is one chunk."""
         if self._file_key is None or self._ids.size == 0:
-            yield from super().iter_action_chunks(max_frames)
+            yield from super().iter_action_chunks(max_frames, reuse_buffers)
             return
         keys = self._file_key
         starts = np.flatnonzero(np.r_[True, np.any(keys[1:] != keys[:-1], axis=1)])
         frames = np.add.reduceat(self._lengths, starts)
-        lo, held = 0, 0
+        bounds, lo, held = [], 0, 0
         for a, n in zip(starts.tolist(), frames.tolist()):
             if held and held + n > max_frames:
-                yield self.read_actions(self._ids[lo:a].tolist())
+                bounds.append((lo, a, held))
                 lo, held = a, 0
             held += n
-        yield self.read_actions(self._ids[lo:].tolist())
+        bounds.append((lo, self._ids.size, held))
+        largest = max(n for _, _, n in bounds)
+        width = _feature_width(self.features[self.action_key], self.action_key, str(self.root))
+        buffers: list[np.ndarray | None] = [None, None]
+        for k, (a, b, _) in enumerate(bounds):
+            if reuse_buffers and buffers[k % 2] is None:
+                buffers[k % 2] = np.empty((largest, width), dtype=np.float64)
+            yield self.read_actions(self._ids[a:b].tolist(), out=buffers[k % 2])
 
     def _file_groups(self, sel: np.ndarray) -> list[tuple[list[Path], np.ndarray, bool]]:
         if self._file_key is None:
