@@ -6,13 +6,15 @@ a store at r = 0.2 holding the retained frames and the frames the cameras'
 ``delta_timestamps`` reach (``--camera-offsets``, in frames: 0 as ACT reads the current
 frame only, "-1,0" for two observation steps as Diffusion Policy does); actions are read
 with 8 steps of ``delta_timestamps``. Then it times
-three loaders, each a real ``DataLoader`` with 2 persistent workers and batch size 16,
-over the same seeded index batches:
+the loaders below, each a real ``DataLoader`` with ``--workers`` (default 2) persistent
+workers and batch size 16, over the same seeded index batches:
 
 - ``lerobot``: the bare ``LeRobotDataset``, decoding every requested frame (the reference);
 - ``frameskip``: ``FrameSkipDataset`` without a store (pruned batches decode the retained
   frames they are remapped to);
-- ``frameskip+store``: ``FrameSkipDataset(..., frames=STORE)``.
+- ``frameskip+store``: ``FrameSkipDataset(..., frames=STORE)``;
+- ``transport only``: ready-made items of the same layout, so only collation and the
+  worker-to-main transfer cost anything: the ceiling for any loader on this machine.
 
 Two phases, each a whole epoch of ``--batches`` batches: the pruned phase (every batch at
 r = 0.2) and the 5:1 cycle after warmup (5 batches at 0.2, then 1 at 1.0, repeated). The
@@ -24,6 +26,7 @@ threads): on a machine shared with other jobs, wall time depends on how much CPU
 loader manages to take, CPU time much less.
 
     python benchmarks/bench_framestore.py [--episodes 12] [--size 128] [--rounds 3]
+        [--camera-offsets -1,0] [--uint8] [--out-of-order] [--workers N]
 """
 
 from __future__ import annotations
@@ -88,7 +91,9 @@ def build(tmp: Path, args):
     return root, cache, report, share
 
 
-def loaders(root, cache, store_path, batches, schedule, offsets, uint8=False):
+def loaders(
+    root, cache, store_path, batches, schedule, offsets, uint8=False, in_order=True, workers=2
+):
     """The three DataLoaders of one phase (same index batches)."""
     import torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -104,13 +109,41 @@ def loaders(root, cache, store_path, batches, schedule, offsets, uint8=False):
     plain = FrameSkipDataset(base, cache, verify=False)
     stored = FrameSkipDataset(base, cache, verify=False, frames=store_path)
     pairs = [[(i, float(schedule(n))) for i in b] for n, b in enumerate(batches)]
-    common = {"num_workers": WORKERS, "persistent_workers": True, "prefetch_factor": 4}
+    common = {
+        "num_workers": workers,
+        "persistent_workers": True,
+        "prefetch_factor": 4,
+        "in_order": in_order,
+    }
     make = torch.utils.data.DataLoader
     return {
         "lerobot": make(base, batch_sampler=batches, **common),
         "frameskip": make(plain, batch_sampler=pairs, **common),
         "frameskip+store": make(stored, batch_sampler=pairs, **common),
+        "transport only": make(TransportOnly(stored), batch_sampler=batches, **common),
     }
+
+
+class TransportOnly:
+    """Items shaped like the base's (same keys, shapes, dtypes) at no cost to make: what the
+    DataLoader's collation and worker-to-main transport alone allow, a ceiling for any
+    loader of this item layout on this machine."""
+
+    def __init__(self, stored) -> None:
+        # A pruned item, served from the store: the same layout as the base's items, and
+        # nothing is decoded in this process (a decoder opened before the workers fork
+        # breaks in them).
+        self.template = stored[(0, PRUNED)]
+        self.n = len(stored)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, index: int) -> dict:
+        return dict(self.template)
+
+    def __getitems__(self, indices) -> list:
+        return [dict(self.template) for _ in indices]
 
 
 def cpu_seconds(loader) -> float:
@@ -155,6 +188,20 @@ def main() -> None:
         action="store_true",
         help="open the dataset with return_uint8=True (uint8 frames, LeRobot's fast transport)",
     )
+    parser.add_argument(
+        "--out-of-order",
+        action="store_true",
+        help="DataLoader(in_order=False): batches as workers finish them (the ratio travels "
+        "with each batch), so the full-frame batch, which round-robin dispatch hands to the "
+        "same worker every 6-batch cycle, does not stall the other worker",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=WORKERS,
+        help="DataLoader workers (default 2; a count that shares no factor with the 6-batch "
+        "cycle, e.g. 5, spreads the full-frame batches over the workers)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     load_start = os.getloadavg()[0]
@@ -179,7 +226,15 @@ def main() -> None:
         results: dict[str, dict[str, list[float]]] = {}
         for phase, schedule in phases.items():
             group = loaders(
-                root, cache, report.path, batches, schedule, args.camera_offsets, args.uint8
+                root,
+                cache,
+                report.path,
+                batches,
+                schedule,
+                args.camera_offsets,
+                args.uint8,
+                in_order=not args.out_of_order,
+                workers=args.workers,
             )
             for loader in group.values():  # start and warm the workers
                 samples_per_second(loader)
@@ -220,7 +275,8 @@ def main() -> None:
     print()
     print("\n".join(verdicts))
     print(
-        f"{args.batches} batches of {BATCH} per phase epoch, {WORKERS} persistent workers, "
+        f"{args.batches} batches of {BATCH} per phase epoch, {args.workers} persistent workers, "
+        f"{'out of order' if args.out_of_order else 'in order'}, "
         f"{args.rounds} interleaved rounds; total {time.perf_counter() - t_start:.0f} s; "
         f"1-min load average {load_start:.1f} at start, {os.getloadavg()[0]:.1f} at end, on "
         f"{os.cpu_count()} cores (a shared machine: other processes' load adds noise)"

@@ -125,10 +125,18 @@ def test_pruned_items_come_from_the_store_equal_to_the_base(two_cameras, store, 
     ds_sub = FrameSkipDataset(sub, cache, frames=store)
     for i in range(0, len(sub), 5):
         assert_same_item(ds_sub[(i, 0.2)], sub[ds_sub.remap_index(i, 0.2)])
+    # A full-frame batch decodes exactly the items whose frames the store lacks, per camera.
     decoder.calls = 0
-    full = ds.__getitems__([(i, 1.0) for i in indices[:5]])
-    assert decoder.calls == 2 * 5  # full-frame batches decode as before (2 cameras)
-    for i, item in zip(indices[:5], full):
+    full_indices = list(range(len(base)))
+    full = ds.__getitems__([(i, 1.0) for i in full_indices])
+    held = set(store.positions.tolist())
+    starts = {int(g): int(g) for g in cache.global_from}
+    lacking = 0
+    for i in full_indices:
+        start = max(s for s in starts if s <= i)
+        lacking += not {max(i - 1, start), i} <= held  # the frames DELTA reaches
+    assert 0 < lacking < len(full_indices) and decoder.calls == 2 * lacking
+    for i, item in zip(full_indices, full):
         assert_same_item(item, base[i])
     for i in (0, -1, len(base) // 2):  # plain indices are full-frame items
         assert_same_item(ds[i], base[i])

@@ -31,7 +31,6 @@ with the differing entries.
 from __future__ import annotations
 
 import contextlib
-import functools
 import hashlib
 import json
 import os
@@ -218,12 +217,13 @@ class FrameStore:
         return self.manifest.get("size")
 
     def camera(self, key: str) -> np.ndarray:
-        """(N, C, H, W) uint8, memory-mapped."""
+        """(N, C, H, W) uint8, memory-mapped (a plain ndarray view of the map: indexing it
+        skips ``np.memmap``'s per-call Python overhead)."""
         cache = self.__dict__.setdefault("_arrays", {})
         if key not in cache:
             if key not in self.manifest["cameras"]:
                 raise KeyError(f"camera {key!r} is not in the store {self.path} ({self.cameras})")
-            cache[key] = _load_array(self.path / "cameras" / f"{key}.npy")
+            cache[key] = _load_array(self.path / "cameras" / f"{key}.npy").view(np.ndarray)
         return cache[key]
 
     def bytes(self) -> int:
@@ -691,21 +691,16 @@ class StoreServer:
         self._decode: _Decoder | None = None
         self._rows: LeRobotRows | bool | None = None  # False: the columns do not allow it
 
-    def items(self, positions: Sequence[int], *, pruned: bool = True) -> list:
+    def items(self, positions: Sequence[int]) -> list:
         """The base's items at ``positions``: through :class:`LeRobotRows` when the
         dataset's columns allow it (and ``fast``), else LeRobot's own ``__getitem__``.
-        Images of a pruned batch come from the store where it holds them; a full-frame
-        batch (``pruned=False``) decodes every frame with LeRobot's decoder as before
-        (resized alike for a resized store)."""
+        An item's camera frames come from the store when it holds all of them, else from
+        LeRobot's decoder as before (resized alike for a resized store): a pruned batch
+        finds every frame in the store, a full-frame batch the retained ones (the same
+        tensors the decoder gives, so which path served a frame never shows)."""
         if self.fast and self._rows is None:
             self._rows = LeRobotRows.of(self.base)
         rows = self._rows if isinstance(self._rows, LeRobotRows) else None
-        if not pruned and not self.resizes:
-            if not rows:
-                return [self.base[int(p)] for p in positions]
-            reader = _reader_of(self.base)
-            decode = functools.partial(type(reader)._query_videos, reader)  # noqa: SLF001
-            return [rows.item(int(p), decode) for p in positions]
         if rows:
             return [rows.item(int(p), self._query_videos) for p in positions]
         with self.serving():

@@ -315,7 +315,7 @@ def test_metadata_is_one_tensor_and_unpacks(toy_cache):
         unpack_metadata(torch.zeros(3, 4))
 
 
-def test_getitems_uses_the_base_batch_path_and_mixed_ratios(toy_cache):
+def test_getitems_uses_the_base_batch_path_once_for_mixed_ratios(toy_cache):
     cache, toy = toy_cache
     calls = []
 
@@ -332,7 +332,7 @@ def test_getitems_uses_the_base_batch_path_and_mixed_ratios(toy_cache):
     assert [(x["episode"], x["t"]) for x in items] == [
         (toy[p]["episode"], toy[p]["t"]) for p in expected
     ]
-    assert calls == [[len(ds) - 1, 4]]  # one base call per ratio group of several items
+    assert calls == [expected]  # one base call for the whole batch, whatever its ratios
     calls.clear()
     ds.__getitems__([(i, 0.2) for i in range(6)])
     assert calls == [ds.remap_index(np.arange(6), 0.2).tolist()]

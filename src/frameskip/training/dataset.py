@@ -351,7 +351,7 @@ class FrameSkipDataset(torch.utils.data.Dataset):
         if ratio == 1.0 and not self.metadata and self.store is None:
             return self.base[position]
         remapped, start = self._remap_one(position, ratio)
-        sample = self._load([remapped], ratio)[0]
+        sample = self._load([remapped])[0]
         if not self.metadata:
             return sample
         meta = torch.tensor(
@@ -365,19 +365,10 @@ class FrameSkipDataset(torch.utils.data.Dataset):
         positions = np.fromiter((self._position(i) for i, _ in pairs), np.int64, len(pairs))
         ratios = [self.resolve_ratio(r) for _, r in pairs]
         remapped = positions.copy()
-        groups: dict[float, np.ndarray] = {}
-        for ratio in set(ratios):
+        for ratio in set(ratios) - {1.0}:
             sel = np.fromiter((r == ratio for r in ratios), bool, len(ratios))
-            groups[ratio] = np.flatnonzero(sel)
-            if ratio != 1.0:
-                remapped[sel] = self._remap_array(positions[sel], ratio)
-        if len(groups) == 1:
-            samples = self._load(remapped.tolist(), ratios[0])
-        else:
-            samples = [None] * len(pairs)
-            for ratio, where in groups.items():
-                for k, sample in zip(where.tolist(), self._load(remapped[where].tolist(), ratio)):
-                    samples[k] = sample
+            remapped[sel] = self._remap_array(positions[sel], ratio)
+        samples = self._load(remapped.tolist())
         if not self.metadata:
             return samples
         starts = self.layout.starts[np.searchsorted(self.layout.starts, positions, "right") - 1]
@@ -395,10 +386,10 @@ class FrameSkipDataset(torch.utils.data.Dataset):
         )
         return [self._with_metadata(s, m) for s, m in zip(samples, meta)]
 
-    def _load(self, positions: list[int], ratio: float) -> list:
-        """The base's items at ``positions``; a pruned batch's images from the store."""
+    def _load(self, positions: list[int]) -> list:
+        """The base's items at ``positions``; images the store holds come from it."""
         if self.store is not None:
-            return self.store.items(positions, pruned=ratio != 1.0)
+            return self.store.items(positions)
         return self._fetch(positions)
 
     def _fetch(self, positions: list[int]) -> list:
