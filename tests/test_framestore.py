@@ -357,3 +357,15 @@ def test_torchrun_build_shards_decoding_and_equals_one_process(two_cameras, stor
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert again.returncode == 0, again.stderr[-3000:]
     assert reported() == {f"rank 0 False {n}", f"rank 1 False {n}"}  # kept, on every rank
+
+
+@pytest.mark.parametrize("uint8", [False, True])
+def test_full_frame_items_decoded_without_the_store_equal_the_base(two_cameras, store, uint8):
+    root, cache = two_cameras
+    base = open_base(root, delta_timestamps=DELTA, return_uint8=uint8)
+    ds = FrameSkipDataset(base, cache, frames=store)
+    held = set(store.positions.tolist())
+    lacking = [i for i in range(len(base)) if i not in held][:6]  # decoded for both cameras
+    for i, item in zip(lacking, ds.__getitems__([(i, 1.0) for i in lacking])):
+        assert_same_item(item, base[i])
+        assert item[FRONT].dtype == (torch.uint8 if uint8 else torch.float32)

@@ -744,8 +744,38 @@ class StoreServer:
                 frames = frames.to(torch.float32).div_(255.0)
             found[key] = frames.squeeze(0)
         if rest:
-            found.update(type(reader)._query_videos(reader, rest, ep_idx))  # noqa: SLF001
+            found.update(self._decode_rest(reader, rest, ep_idx))
         return {key: found[key] for key in query_timestamps}
+
+    def _decode_rest(self, reader, query_timestamps: dict[str, list[float]], ep_idx: int) -> dict:
+        """What LeRobot 0.6's ``DatasetReader._query_videos`` returns for these cameras: the
+        same ``decode_video_frames`` call per camera, one after the other instead of in a
+        thread pool made for every item (in DataLoader workers the workers already use the
+        cores; the pool's start and shutdown cost more than the decode of small frames).
+        Depth cameras, and readers without the attributes this relies on, go to LeRobot's
+        own method."""
+        from lerobot.datasets import dataset_reader
+
+        meta = getattr(reader, "_meta", None)
+        needed = ("root", "_tolerance_s", "_video_backend", "_return_uint8")
+        if meta is None or self.depth & set(query_timestamps) or not all(
+            hasattr(reader, name) for name in needed
+        ):
+            return type(reader)._query_videos(reader, query_timestamps, ep_idx)  # noqa: SLF001
+        episode = meta.episodes[ep_idx]
+        out = {}
+        for key, stamps in query_timestamps.items():
+            start = episode[f"videos/{key}/from_timestamp"]
+            frames = dataset_reader.decode_video_frames(
+                reader.root / meta.get_video_file_path(ep_idx, key),
+                [start + ts for ts in stamps],
+                reader._tolerance_s,  # noqa: SLF001
+                reader._video_backend,  # noqa: SLF001
+                return_uint8=reader._return_uint8,  # noqa: SLF001
+                is_depth=False,
+            )
+            out[key] = frames.squeeze(0)
+        return out
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
