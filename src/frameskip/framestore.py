@@ -758,8 +758,10 @@ class StoreServer:
 
         meta = getattr(reader, "_meta", None)
         needed = ("root", "_tolerance_s", "_video_backend", "_return_uint8")
-        if meta is None or self.depth & set(query_timestamps) or not all(
-            hasattr(reader, name) for name in needed
+        if (
+            meta is None
+            or self.depth & set(query_timestamps)
+            or not all(hasattr(reader, name) for name in needed)
         ):
             return type(reader)._query_videos(reader, query_timestamps, ep_idx)  # noqa: SLF001
         episode = meta.episodes[ep_idx]
