@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+import sys
 from pathlib import Path
 
 import pytest
@@ -59,6 +60,19 @@ def pytest_collection_modifyitems(config, items):
         named = set(item.fixturenames) | {v for v in params.values() if isinstance(v, str)}
         if INTEGRATION_FIXTURES & named or where.startswith(INTEGRATION_PATHS):
             item.add_marker(pytest.mark.integration)
+
+
+@pytest.fixture(autouse=True)
+def no_inherited_video_decoders():
+    """Start every test with LeRobot's process-wide torchcodec decoder cache empty: a
+    decoder that an earlier test opened in this process would be inherited by the
+    DataLoader workers a later test forks, and two workers reading through one inherited
+    file handle corrupt each other's reads ("Could not push packet to decoder")."""
+    video_utils = sys.modules.get("lerobot.datasets.video_utils")
+    cache = getattr(video_utils, "_default_decoder_cache", None)
+    if cache is not None:
+        cache.clear()
+    yield
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -17,7 +17,7 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("lerobot")
 
-from lerobot.datasets import dataset_reader  # noqa: E402
+from lerobot.datasets import video_utils  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
 
 from frameskip import Cache  # noqa: E402
@@ -77,17 +77,18 @@ def assert_same_item(item, reference):
 
 
 class CountingDecoder:
-    """Counts LeRobot's video decoder calls (the real decoder still runs)."""
+    """Counts calls of LeRobot's torchcodec frame decoder, which LeRobot's reader and the
+    store's fallback both end in (the real decoder still runs)."""
 
     def __init__(self, monkeypatch):
         self.calls = 0
-        original = dataset_reader.decode_video_frames
+        original = video_utils.decode_video_frames_torchcodec
 
         def counting(*args, **kwargs):
             self.calls += 1
             return original(*args, **kwargs)
 
-        monkeypatch.setattr(dataset_reader, "decode_video_frames", counting)
+        monkeypatch.setattr(video_utils, "decode_video_frames_torchcodec", counting)
 
 
 def test_needed_frames_are_retained_frames_and_their_offsets():

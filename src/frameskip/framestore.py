@@ -297,9 +297,12 @@ class _Decoder:
         self.backend = dataset._video_backend  # noqa: SLF001
         self.cache = video_utils.VideoDecoderCache() if self.backend == "torchcodec" else None
 
-    def __call__(self, episode: int, key: str, timestamps: Sequence[float]):
-        """uint8 (S, C, H, W) frames at episode-relative ``timestamps``, as the base
-        decodes them (``from_timestamp`` + timestamp, the dataset's tolerance)."""
+    def __call__(
+        self, episode: int, key: str, timestamps: Sequence[float], return_uint8: bool = True
+    ):
+        """(S, C, H, W) frames at episode-relative ``timestamps``, as the base decodes them
+        (``from_timestamp`` + timestamp, the dataset's tolerance): uint8, or float32 in
+        [0, 1] with ``return_uint8=False``."""
         meta, vu = self.dataset.meta, self.video_utils
         start = meta.episodes[episode][f"videos/{key}/from_timestamp"]
         shifted = [start + ts for ts in timestamps]
@@ -307,9 +310,9 @@ class _Decoder:
         tol = self.dataset.tolerance_s
         if self.cache is not None:
             return vu.decode_video_frames_torchcodec(
-                path, shifted, tol, decoder_cache=self.cache, return_uint8=True
+                path, shifted, tol, decoder_cache=self.cache, return_uint8=return_uint8
             )
-        return vu.decode_video_frames(path, shifted, tol, self.backend, return_uint8=True)
+        return vu.decode_video_frames(path, shifted, tol, self.backend, return_uint8=return_uint8)
 
     def close(self) -> None:
         if self.cache is not None:
@@ -749,35 +752,20 @@ class StoreServer:
 
     def _decode_rest(self, reader, query_timestamps: dict[str, list[float]], ep_idx: int) -> dict:
         """What LeRobot 0.6's ``DatasetReader._query_videos`` returns for these cameras: the
-        same ``decode_video_frames`` call per camera, one after the other instead of in a
-        thread pool made for every item (in DataLoader workers the workers already use the
-        cores; the pool's start and shutdown cost more than the decode of small frames).
-        Depth cameras, and readers without the attributes this relies on, go to LeRobot's
-        own method."""
-        from lerobot.datasets import dataset_reader
-
-        meta = getattr(reader, "_meta", None)
-        needed = ("root", "_tolerance_s", "_video_backend", "_return_uint8")
-        if (
-            meta is None
-            or self.depth & set(query_timestamps)
-            or not all(hasattr(reader, name) for name in needed)
-        ):
+        same decode per camera (LeRobot's functions, path, timestamps and tolerance), one
+        camera after the other instead of in a thread pool made for every item (in
+        DataLoader workers the workers already use the cores; the pool's start and shutdown
+        cost more than decoding small frames), and with this server's own torchcodec
+        decoder cache, which is not pickled: decoders opened in a parent process never
+        reach its forked workers. Depth cameras go to LeRobot's own method."""
+        if self.depth & set(query_timestamps):
             return type(reader)._query_videos(reader, query_timestamps, ep_idx)  # noqa: SLF001
-        episode = meta.episodes[ep_idx]
-        out = {}
-        for key, stamps in query_timestamps.items():
-            start = episode[f"videos/{key}/from_timestamp"]
-            frames = dataset_reader.decode_video_frames(
-                reader.root / meta.get_video_file_path(ep_idx, key),
-                [start + ts for ts in stamps],
-                reader._tolerance_s,  # noqa: SLF001
-                reader._video_backend,  # noqa: SLF001
-                return_uint8=reader._return_uint8,  # noqa: SLF001
-                is_depth=False,
-            )
-            out[key] = frames.squeeze(0)
-        return out
+        if self._decode is None:
+            self._decode = _Decoder(self.base)
+        return {
+            key: self._decode(ep_idx, key, stamps, return_uint8=self.return_uint8).squeeze(0)
+            for key, stamps in query_timestamps.items()
+        }
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
