@@ -262,6 +262,20 @@ def test_split_selection(rlds_dir):
         open_source(rlds_dir, split="val")
 
 
+def test_each_split_has_its_own_default_cache(rlds_dir):
+    import copy
+
+    from frameskip.cache import default_cache_path
+    from frameskip.config import resolve_config
+
+    train = open_source(rlds_dir)
+    other = copy.copy(train)
+    other.split = "test"  # the path depends on the split name alone
+    cfg = resolve_config("full")
+    assert default_cache_path(train, cfg) != default_cache_path(other, cfg)
+    assert default_cache_path(train, cfg).parent.name.startswith(f"{rlds_dir.name}-train-")
+
+
 # ---------------------------------------------------------------- VAC from RLDS images
 
 

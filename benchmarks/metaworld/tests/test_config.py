@@ -172,3 +172,20 @@ def test_run_help_lists_every_knob():
     assert bad.exit_code == 2 and "MIN-MAX" in bad.output
     bad = CliRunner().invoke(bench, ["run", "--config", "smoke", "--variants", "full+zzz"])
     assert bad.exit_code == 1 and "cannot read 'zzz'" in bad.output
+
+
+def test_state_and_image_runs_have_their_own_result_files():
+    import dataclasses
+
+    from frameskip_metaworld.config import get_config
+    from frameskip_metaworld.runner import run_file_name
+
+    state = get_config("smoke")
+    image = dataclasses.replace(
+        state,
+        train=dataclasses.replace(state.train, policy="image"),
+        collect=dataclasses.replace(state.collect, video=True),
+    )
+    spec = state.runs()[0]
+    assert run_file_name(spec, state) == f"{spec.run_id}.json"  # unchanged for state runs
+    assert run_file_name(spec, image) == f"{spec.run_id}-image.json"

@@ -76,10 +76,14 @@ def default_cache_dir() -> Path:
 
 
 def default_cache_path(source, config: FrameSkipConfig, vac=None) -> Path:
-    """``<cache dir>/<dataset name>-<hash of its absolute path>/<config hash>[-vac-<hash>]``."""
+    """``<cache dir>/<dataset name>[-<split>]-<hash of its absolute path and split>/<config
+    hash>[-vac-<hash>]``: a source with a ``split`` (RLDS) gets one cache per split."""
     if source.root is not None:
         root = Path(source.root).resolve()
-        label = f"{root.name}-{hashlib.sha256(str(root).encode()).hexdigest()[:8]}"
+        split = getattr(source, "split", None)
+        where = str(root) if split is None else f"{root}\n{split}"
+        name = root.name if split is None else f"{root.name}-{split}"
+        label = f"{name}-{hashlib.sha256(where.encode()).hexdigest()[:8]}"
     else:
         label = f"{source.format}-{source.fingerprint()[:8]}"
     name = config.hash()

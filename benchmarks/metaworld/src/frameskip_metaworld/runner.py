@@ -377,7 +377,7 @@ def plan(
     for spec in runs:
         cache, info = built[cache_name(spec.variant, spec.seed)]
         run_digest = digest_of_run(spec, cfg, fingerprint, cache)
-        path = out / RUNS_DIR / f"{spec.run_id}.json"
+        path = out / RUNS_DIR / run_file_name(spec, cfg)
         if is_done(path, run_digest):
             done.append(path)
             continue
@@ -496,6 +496,13 @@ def write_summary(
     summary["history"] = history
     write_json_atomic(previous, summary)
     return summary
+
+
+def run_file_name(spec: RunSpec, cfg: BenchConfig) -> str:
+    """``<run id>.json`` for the state policy, ``<run id>-<policy>.json`` for another, so
+    that state and image runs kept in one output folder never replace each other."""
+    policy = cfg.train.policy
+    return f"{spec.run_id}.json" if policy == "state" else f"{spec.run_id}-{policy}.json"
 
 
 def load_records(out: str | Path) -> list[dict]:
