@@ -249,13 +249,14 @@ KILLED_BUILD = textwrap.dedent(
     import sys, time
     from frameskip import Cache
     from frameskip import framestore
+    from frameskip.framestore.decode import _Decoder
 
-    original = framestore._Decoder.__call__
-    def slow(self, *args):
+    original = _Decoder.__call__
+    def slow(self, *args, **kwargs):
         print("decoding", flush=True)
         time.sleep(0.5)
-        return original(self, *args)
-    framestore._Decoder.__call__ = slow
+        return original(self, *args, **kwargs)
+    _Decoder.__call__ = slow
     framestore.build_store(Cache.load(sys.argv[1]), 0.2, out=sys.argv[2], chunk=4)
     """
 )
