@@ -32,6 +32,7 @@ from frameskip.framestore import (  # noqa: E402
     resize,
     stores_of,
 )
+from frameskip.testing import assert_same_item  # noqa: E402
 from frameskip.training import (  # noqa: E402
     FrameSkipBatchSampler,
     FrameSkipDataset,
@@ -63,17 +64,6 @@ def store(two_cameras):
 
 def open_base(root, **kw):
     return LeRobotDataset("demo/cams", root=root, **kw)
-
-
-def assert_same_item(item, reference):
-    assert list(item) == list(reference)
-    for key, value in reference.items():
-        if isinstance(value, torch.Tensor):
-            got = item[key]
-            assert got.dtype == value.dtype and got.shape == value.shape, key
-            assert torch.equal(got, value), key
-        else:
-            assert item[key] == value, key
 
 
 class CountingDecoder:

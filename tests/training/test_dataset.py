@@ -6,6 +6,7 @@ import torch
 
 import frameskip
 from frameskip import CacheMismatchError
+from frameskip.testing import assert_same_item
 from frameskip.training import (
     EpisodeLayout,
     FrameSkipBatchSampler,
@@ -27,19 +28,6 @@ def open_lerobot(root, **kw):
 def meta(item):
     """The named metadata of one item (python numbers)."""
     return {k: v.item() for k, v in unpack_metadata(item[METADATA_KEY]).items()}
-
-
-def assert_same_item(item, reference):
-    """Key for key (same order) and tensor for tensor (dtype, shape, values)."""
-    assert list(item) == list(reference)
-    for key, value in reference.items():
-        got = item[key]
-        assert type(got) is type(value), key
-        if isinstance(value, torch.Tensor):
-            assert got.dtype == value.dtype and got.shape == value.shape, key
-            assert torch.equal(got, value), key
-        else:
-            assert got == value, key
 
 
 def expected_position(cache, layout, index, ratio):

@@ -5,6 +5,8 @@ except the ``frameskip demo`` command.
 * :mod:`frameskip.testing.trajectories` — the same episodes laid out flat (``make_set``).
 * :mod:`frameskip.testing.datasets` — LeRobot v3.0 / v2.1 and robomimic HDF5 writers, and a
   LeRobot dataset with a camera made by the real ``lerobot`` package.
+* :mod:`frameskip.testing.items` — ``assert_same_item``: two dataset items equal key for
+  key and tensor for tensor.
 * :mod:`frameskip.testing.rlds` — an RLDS dataset written by the real TFDS writer (import it
   from there: it needs the ``rlds`` extra).
 """
@@ -24,6 +26,7 @@ from frameskip.testing.datasets import (
     write_lerobot_v30_dataset,
     write_robomimic_hdf5,
 )
+from frameskip.testing.items import assert_same_item
 from frameskip.testing.trajectories import SyntheticSet, make_set
 
 __all__ = [
@@ -35,6 +38,7 @@ __all__ = [
     "STATE_NAMES",
     "TASKS",
     "SyntheticSet",
+    "assert_same_item",
     "make_lerobot_demo_dataset",
     "make_pick_place_trajectories",
     "make_set",
