@@ -71,11 +71,9 @@ LOADER_TARGET = 0.98
 
 def offline_environment(base: Path) -> None:
     """Keep every Hugging Face / LeRobot cache under ``base``, offline (before imports)."""
-    os.environ["HF_HUB_OFFLINE"] = "1"
-    os.environ["HF_DATASETS_OFFLINE"] = "1"
-    os.environ["HF_HOME"] = str(base / "hf_home")
-    os.environ["HF_DATASETS_CACHE"] = str(base / "hf_datasets")
-    os.environ["HF_LEROBOT_HOME"] = str(base / "lerobot_home")
+    from frameskip.testing.environment import offline_hub_env
+
+    os.environ.update(offline_hub_env(base))
 
 
 @contextlib.contextmanager

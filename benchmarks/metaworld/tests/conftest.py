@@ -10,13 +10,12 @@ import pytest
 @pytest.fixture(scope="session", autouse=True)
 def hf_offline(tmp_path_factory):
     """Keep every Hugging Face / LeRobot cache inside the test tmp dir, offline."""
+    from frameskip.testing.environment import offline_hub_env
+
     base = tmp_path_factory.mktemp("hf")
     mp = pytest.MonkeyPatch()
-    mp.setenv("HF_HUB_OFFLINE", "1")
-    mp.setenv("HF_DATASETS_OFFLINE", "1")
-    mp.setenv("HF_HOME", str(base / "home"))
-    mp.setenv("HF_DATASETS_CACHE", str(base / "datasets"))
-    mp.setenv("HF_LEROBOT_HOME", str(base / "lerobot"))
+    for name, value in offline_hub_env(base).items():
+        mp.setenv(name, value)
     yield base
     mp.undo()
 

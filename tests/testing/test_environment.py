@@ -1,0 +1,9 @@
+from frameskip.testing.environment import offline_hub_env
+
+
+def test_offline_hub_env_keeps_every_cache_under_the_base(tmp_path):
+    env = offline_hub_env(tmp_path)
+    assert env["HF_HUB_OFFLINE"] == env["HF_DATASETS_OFFLINE"] == "1"
+    for name in ("HF_HOME", "HF_DATASETS_CACHE", "HF_LEROBOT_HOME"):
+        assert env[name].startswith(str(tmp_path) + "/")
+    assert len({env[n] for n in ("HF_HOME", "HF_DATASETS_CACHE", "HF_LEROBOT_HOME")}) == 3
