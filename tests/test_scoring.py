@@ -63,6 +63,14 @@ def test_gripper_factor_known_answer():
     assert s.transitions.tolist() == [False, False, True, False, True]
 
 
+def test_without_the_gripper_factor_combined_is_the_weighted_base():
+    actions = np.array([[0, 0], [1, 0], [3, 1], [3, 1], [5, 0]], dtype=float)
+    cfg = frameskip.FrameSkipConfig.from_dict({"importance": {"gripper_factor": False}})
+    s = frameskip.score_trajectory(actions, gripper_dims=[1], config=cfg)
+    np.testing.assert_array_equal(s.combined, 0.6 * s.avi + 0.2 * s.vac + 0.2 * s.tpi)
+    assert s.transitions.tolist() == [False, False, True, False, True]
+
+
 def test_gripper_fallback_uses_normalised_action_change():
     s = frameskip.score_trajectory(ACTIONS)  # full preset, no declared gripper
     base = 0.6 * s.avi + 0.2 * s.vac + 0.2 * s.tpi

@@ -14,7 +14,7 @@ from frameskip.config import resolve_config
 from frameskip.cues.avi import action_scale as _action_scale
 from frameskip.cues.tpi import ProgressPrior
 from frameskip.prune import RetainedView, prune_batch
-from frameskip.scoring import FrameScores, score_batch
+from frameskip.scoring import SCORE_FIELDS, FrameScores, score_batch, score_dtype
 from frameskip.segments import Segments
 from frameskip.validation import check_actions, check_ratio, check_ratios, check_vector
 
@@ -139,10 +139,9 @@ def score_and_prune_batch(
     if action_scale is None:
         action_scale = _action_scale(actions, cfg.importance.action_scaling)
 
-    fields = ("avi", "vac", "tpi", "combined", "action_change", "gripper", "transitions")
     n_threads = max(1, threads or default_threads())
     bounds = _chunk_bounds(segments, CHUNK_FRAMES, n_threads)
-    out = _score_buffers(fields, segments.n_frames, scores_out)
+    out = _score_buffers(segments.n_frames, scores_out)
 
     lock, finished = threading.Lock(), [0]
 
@@ -157,7 +156,7 @@ def score_and_prune_batch(
             tpi_prior=tpi_prior,
             config=cfg,
             action_scale_=action_scale,
-            out={f: out[f][a:b] for f in fields},
+            out={f: v[a:b] for f, v in out.items()},
         )
         views = prune_batch(
             scores.combined,
@@ -194,14 +193,11 @@ def score_and_prune_batch(
     return BatchResult(scores=scores, views=_concat_views([v for _, v in parts], segments, ratios))
 
 
-def _score_buffers(
-    fields: Sequence[str], n: int, given: dict[str, np.ndarray] | None
-) -> dict[str, np.ndarray]:
+def _score_buffers(n: int, given: dict[str, np.ndarray] | None) -> dict[str, np.ndarray]:
     """(N,) arrays for the score fields: the first N entries of ``given``'s, else fresh."""
-    out: dict[str, np.ndarray] = {}
-    for f in fields:
-        dtype = np.dtype(bool if f == "transitions" else np.float64)
-        buffer = None if given is None else given.get(f)
+    out = {}
+    for f in SCORE_FIELDS:
+        dtype, buffer = score_dtype(f), None if given is None else given.get(f)
         if buffer is None:
             out[f] = np.empty(n, dtype=dtype)
         elif buffer.dtype != dtype or buffer.ndim != 1 or buffer.shape[0] < n:

@@ -52,11 +52,22 @@ class FrameScores:
         """The scores of the i-th trajectory (by position) as a one-trajectory FrameScores."""
         lo, hi = int(self.segments.offsets[i]), int(self.segments.offsets[i + 1])
         one = Segments.from_lengths([hi - lo], [int(self.segments.episode_indices[i])])
-        cut = {
-            name: getattr(self, name)[lo:hi]
-            for name in ("avi", "vac", "tpi", "combined", "action_change", "gripper", "transitions")
-        }
+        cut = {name: getattr(self, name)[lo:hi] for name in SCORE_FIELDS}
         return FrameScores(segments=one, **cut)
+
+
+SCORE_FIELDS = ("avi", "vac", "tpi", "combined", "action_change", "gripper", "transitions")
+"""The per-frame arrays of :class:`FrameScores`, in order."""
+
+
+def score_dtype(field: str) -> np.dtype:
+    """The dtype of a score field's array: bool for ``transitions``, else float64."""
+    return np.dtype(bool if field == "transitions" else np.float64)
+
+
+def empty_scores(n: int) -> dict[str, np.ndarray]:
+    """Uninitialised (n,) arrays for every score field (see :func:`score_dtype`)."""
+    return {f: np.empty(n, dtype=score_dtype(f)) for f in SCORE_FIELDS}
 
 
 def score_batch(
@@ -83,7 +94,7 @@ def score_batch(
         out: (N,) arrays, one per :class:`FrameScores` field, to write the scores into
             (a batch split across threads writes each part in place); None allocates.
     """
-    buffers = out if out is not None else {}
+    buffers = out if out is not None else empty_scores(segments.n_frames)
     cfg = resolve_config(config).importance
     actions = check_actions(actions)
     if actions.shape[0] != segments.n_frames:
@@ -99,22 +110,22 @@ def score_batch(
     if scale is not None:
         actions = actions / scale
 
-    change, raw_change = action_change(actions, segments, out=buffers.get("action_change"))
+    change, raw_change = action_change(actions, segments, out=buffers["action_change"])
     avi_raw = avi(
         actions, segments, k=cfg.avi_window, lam=cfg.avi_lambda, changes=(change, raw_change)
     )
-    avi_n = segments.minmax(avi_raw, UNIFORM, out=buffers.get("avi"))
+    avi_n = segments.minmax(avi_raw, UNIFORM, out=buffers["avi"])
 
     if vac_raw is None:
-        vac_n = buffers.get("vac", np.empty(segments.n_frames))
+        vac_n = buffers["vac"]
         vac_n.fill(UNIFORM)
     else:
         vac_raw = check_vector(vac_raw, segments.n_frames, "vac_raw")
         check_finite(vac_raw, segments, "VAC value")
-        vac_n = segments.minmax(vac_raw, UNIFORM, out=buffers.get("vac"))
+        vac_n = segments.minmax(vac_raw, UNIFORM, out=buffers["vac"])
 
     prior = resolve_prior(tpi_prior, cfg)
-    tpi_n = tpi_normalised(segments, prior, UNIFORM, out=buffers.get("tpi"))
+    tpi_n = tpi_normalised(segments, prior, UNIFORM, out=buffers["tpi"])
 
     base = np.zeros(segments.n_frames)
     for used, weight, comp in (
@@ -125,23 +136,18 @@ def score_batch(
         if used:
             base += weight * comp
 
-    g_out, transitions_out = buffers.get("gripper"), buffers.get("transitions")
+    g, transitions = buffers["gripper"], buffers["transitions"]
     if dims is not None:
-        g, transitions = gripper_signal(
-            raw_actions,
-            segments,
-            dims,
-            cfg.gripper_transition_tol,
-            out=None if g_out is None or transitions_out is None else (g_out, transitions_out),
+        gripper_signal(
+            raw_actions, segments, dims, cfg.gripper_transition_tol, out=(g, transitions)
         )
     else:
-        g = segments.minmax(change, 0.0, out=g_out)
-        transitions = buffers.get("transitions", np.empty(segments.n_frames, dtype=bool))
+        segments.minmax(change, 0.0, out=g)
         transitions.fill(False)
-    combined = buffers.get("combined", base)
+    combined = buffers["combined"]
     if cfg.gripper_factor:
         np.multiply(base + cfg.gripper_floor, 1.0 + cfg.gripper_boost * g, out=combined)
-    elif combined is not base:
+    else:
         combined[:] = base
     return FrameScores(
         segments=segments,

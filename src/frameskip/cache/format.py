@@ -38,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from frameskip.scoring import SCORE_FIELDS
+
 CACHE_FORMAT = "frameskip-cache/2"
 POINTER = "CURRENT"
 MANIFEST = "manifest.json"
@@ -45,7 +47,6 @@ GENERATION_RE = re.compile(r"^gen-[0-9a-f]{32}$")
 RATIO_TOLERANCE = 1e-6
 """Ratios closer than this are the same ratio (a float32 round trip moves 0.2 by 3e-9)."""
 
-SCORE_FIELDS = ("avi", "vac", "tpi", "combined", "action_change", "gripper", "transitions")
 DISPLAY_FIELDS = ("avi", "vac", "tpi", "gripper")
 """Stored as float32 (reports only); ``combined`` and ``action_change`` stay float64, since
 re-pruning a new ratio from them must reproduce a fresh build exactly."""

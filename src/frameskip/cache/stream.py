@@ -33,6 +33,7 @@ from frameskip.cache.build import (
 from frameskip.cache.format import SCORE_FIELDS, array_dtype, describe_file, ratio_key
 from frameskip.cache.store import BuildTimings, Cache
 from frameskip.prune import RetainedView
+from frameskip.scoring import empty_scores
 from frameskip.sources.base import ActionDigest, ActionTable
 
 
@@ -182,10 +183,7 @@ class _StreamWriter:
         """Arrays of at least ``n`` entries for the next chunk's scores, reused from chunk to
         chunk (each chunk's scores are written out before the next is scored)."""
         if self._scores_out is None or self._scores_out["combined"].shape[0] < n:
-            self._scores_out = {
-                f: np.empty(n, dtype=bool if f == "transitions" else np.float64)
-                for f in SCORE_FIELDS
-            }
+            self._scores_out = empty_scores(n)
         return self._scores_out
 
     def _write(self, fh, values: np.ndarray, dtype: np.dtype) -> None:
