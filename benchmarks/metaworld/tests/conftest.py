@@ -10,14 +10,10 @@ import pytest
 @pytest.fixture(scope="session", autouse=True)
 def hf_offline(tmp_path_factory):
     """Keep every Hugging Face / LeRobot cache inside the test tmp dir, offline."""
-    from frameskip.testing.environment import offline_hub_env
+    from frameskip.testing.environment import offline_hub
 
-    base = tmp_path_factory.mktemp("hf")
-    mp = pytest.MonkeyPatch()
-    for name, value in offline_hub_env(base).items():
-        mp.setenv(name, value)
-    yield base
-    mp.undo()
+    with offline_hub(tmp_path_factory.mktemp("hf")) as base:
+        yield base
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 
@@ -16,3 +19,18 @@ def offline_hub_env(base: Path) -> dict[str, str]:
         "HF_DATASETS_CACHE": str(base / "datasets"),
         "HF_LEROBOT_HOME": str(base / "lerobot"),
     }
+
+
+@contextlib.contextmanager
+def offline_hub(base: Path) -> Iterator[Path]:
+    """Set :func:`offline_hub_env` of ``base`` for the block, then restore what was there."""
+    saved = {name: os.environ.get(name) for name in offline_hub_env(base)}
+    os.environ.update(offline_hub_env(base))
+    try:
+        yield Path(base)
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
