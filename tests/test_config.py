@@ -5,7 +5,13 @@ import sys
 import pytest
 
 import frameskip
-from frameskip.config import FrameSkipConfig, ImportanceConfig, PruningConfig, resolve_config
+from frameskip.config import (
+    FrameSkipConfig,
+    ImportanceConfig,
+    PruningConfig,
+    preset,
+    resolve_config,
+)
 
 
 def test_default_is_the_papers_main_setting():
@@ -101,3 +107,18 @@ def test_hash_is_stable_across_processes_and_covers_result_fields():
     # Only fields that change results are hashed: the preset *name* is a label.
     assert FrameSkipConfig(preset="custom-label").hash() == cfg.hash()
     assert FrameSkipConfig.from_dict(cfg.to_dict()).hash() == cfg.hash()
+
+
+def test_robust_preset_is_full_with_the_median_filter_and_off_keeps_old_hashes():
+    robust, full = preset("robust"), preset("full")
+    assert robust.importance.action_filter == 7 and full.importance.action_filter == 1
+    assert robust.pruning == full.pruning
+    assert FrameSkipConfig().importance.action_filter == 1  # the paper's method by default
+    # off, the option is not hashed, so caches built before it existed still match
+    assert "action_filter" not in full.hash_fields()["importance"]
+    assert robust.hash_fields()["importance"]["action_filter"] == 7
+    assert robust.hash() != full.hash()
+    with pytest.raises(ValueError, match="odd"):
+        FrameSkipConfig.from_dict({"importance": {"action_filter": 4}})
+    with pytest.raises(ValueError, match="action_filter"):
+        FrameSkipConfig.from_dict({"importance": {"action_filter": 0}})

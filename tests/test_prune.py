@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 
 import frameskip
 from frameskip.config import FrameSkipConfig
+from frameskip.cues.avi import action_change, median_filter
 from frameskip.prune import fill_gaps, forced_mask, target_counts
 from frameskip.segments import Segments
 
@@ -153,10 +154,14 @@ def test_pruning_invariants(actions, ratio, k_min, preset):
     assert np.all(np.diff(kept) > 0)  # sorted and unique
     assert kept.min() >= 0 and kept.max() < t_len
     k_r = t_len if ratio == 1.0 else min(t_len, max(k_min, math.floor(ratio * t_len + 1e-9)))
-    if preset == "full":
+    if preset in ("full", "robust"):  # the presets with a forced set
         seg = Segments.from_lengths([t_len])
+        width = config.importance.action_filter
+        _, change = action_change(median_filter(actions, seg, width), seg)
         forced = np.flatnonzero(
-            forced_mask(actions, seg, gripper_dims=(2,), fraction=0.1, transition_tol=0.05)
+            forced_mask(
+                actions, seg, gripper_dims=(2,), fraction=0.1, transition_tol=0.05, change=change
+            )
         )
         assert set(forced.tolist()) <= set(kept.tolist())
         assert {0, t_len - 1} <= set(kept.tolist())

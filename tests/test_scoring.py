@@ -165,3 +165,26 @@ def test_shape_errors():
         )
     with pytest.raises(ValueError, match=r"shape \(T, D\)"):
         frameskip.score_trajectory(np.zeros((2, 2, 2)))
+
+
+def test_robust_preset_discounts_an_out_and_back_jitter_but_keeps_the_grasp():
+    """A smooth reach with two 6-frame jitters and a grasp: ``full`` spends retained frames
+    on the jitters (their out-and-back command reads as action change), ``robust`` (median
+    filtered action change) keeps fewer of them, and both keep the gripper transition."""
+    t_len = 120
+    a = np.zeros((t_len, 4))
+    a[:, 0] = np.linspace(0.6, 0.2, t_len)  # a slowing approach
+    a[:, 2] = 0.1 * np.sin(np.linspace(0, 3, t_len))
+    jitters = []
+    for start in (20, 70):
+        a[start : start + 3, 1] += 0.4
+        a[start + 3 : start + 6, 1] -= 0.4
+        jitters += range(start, start + 6)
+    a[:, 3] = np.where(np.arange(t_len) >= 90, 1.0, -1.0)  # the grasp at 90
+    kept = {}
+    for name in ("full", "robust"):
+        scores = frameskip.score_trajectory(a, gripper_dims=[-1], config=name)
+        kept[name] = set(frameskip.prune(scores, a, 0.2, gripper_dims=[-1], config=name).tolist())
+    in_jitter = {name: len(k & set(jitters)) for name, k in kept.items()}
+    assert in_jitter["robust"] < in_jitter["full"]
+    assert {89, 90} & kept["robust"] and {89, 90} & kept["full"]

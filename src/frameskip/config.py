@@ -47,6 +47,12 @@ class ImportanceConfig:
     avi_lambda: float = 0.1
     action_scaling: str = "none"
     """Per-dimension action scaling before any action difference: none | std | range."""
+    action_filter: int = 1
+    """Width (odd, frames) of a running median applied to the actions, per trajectory,
+    before AVI and the action change of the forced set are computed; 1 (the paper's method)
+    applies none. A width of 7 discounts brief out-and-back excursions (operator jitter)
+    that the raw action change reads as informative, while gripper transitions (taken from
+    the raw actions) and lasting changes of motion stay (preset ``robust``)."""
     vac_max_frames: int = 16
     """At most this many evenly spaced frames (first and last included) per trajectory."""
     vac_clip_percentile: float = 95.0
@@ -70,6 +76,12 @@ class ImportanceConfig:
         for name in ("alpha", "beta", "gamma", "avi_lambda", "gripper_boost", "gripper_floor"):
             check_number(f"importance.{name}", getattr(self, name), lo=0.0)
         check_int("importance.avi_window", self.avi_window, lo=1)
+        check_int("importance.action_filter", self.action_filter, lo=1)
+        if self.action_filter % 2 == 0:
+            raise ValueError(
+                f"importance.action_filter must be an odd number of frames, got "
+                f"{self.action_filter}"
+            )
         check_int("importance.vac_max_frames", self.vac_max_frames, lo=2)
         check_int("importance.gmm_components", self.gmm_components, lo=1)
         check_int("importance.gmm_seed", self.gmm_seed, lo=0)
@@ -160,9 +172,12 @@ class FrameSkipConfig:
 
     def hash_fields(self) -> dict[str, Any]:
         """The fields that change results (importance, pruning, scoring version)."""
+        importance = dataclasses.asdict(self.importance)
+        if importance["action_filter"] == 1:  # off: hashes as before the option existed
+            del importance["action_filter"]
         return {
             "scoring_version": SCORING_VERSION,
-            "importance": dataclasses.asdict(self.importance),
+            "importance": importance,
             "pruning": dataclasses.asdict(self.pruning),
         }
 
@@ -188,12 +203,15 @@ _PRESETS: dict[str, tuple[ImportanceConfig, PruningConfig]] = {
     "avi+vac": (ImportanceConfig(use_tpi=False, gripper_factor=False), _NO_PRESERVE),
     "avi+vac+tpi": (ImportanceConfig(gripper_factor=False), _NO_PRESERVE),
     "full": (ImportanceConfig(), PruningConfig()),
+    "robust": (ImportanceConfig(action_filter=7), PruningConfig()),
 }
 PRESETS: tuple[str, ...] = tuple(_PRESETS)
 
 
 def preset(name: str) -> FrameSkipConfig:
-    """Configuration of an ablation variant: random, avi, avi+tpi, avi+vac, avi+vac+tpi, full."""
+    """Configuration of an ablation variant: random, avi, avi+tpi, avi+vac, avi+vac+tpi, full,
+    or ``robust`` (``full`` with AVI and the forced set's action change computed on
+    median-filtered actions, ``importance.action_filter: 7``; not in the paper)."""
     check_choice("preset", name, PRESETS)
     importance, pruning = _PRESETS[name]
     return FrameSkipConfig(preset=name, importance=importance, pruning=pruning)

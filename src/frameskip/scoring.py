@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from frameskip.config import FrameSkipConfig, ImportanceConfig, resolve_config
-from frameskip.cues.avi import action_change, action_scale, avi
+from frameskip.cues.avi import action_change, action_scale, avi, median_filter
 from frameskip.cues.gripper import gripper_signal
 from frameskip.cues.tpi import ProgressPrior, prior_from_config, tpi_normalised
 from frameskip.cues.vac import sample_frames, vac_from_features
@@ -31,7 +31,8 @@ class FrameScores:
 
     ``avi``, ``vac``, ``tpi`` are the min-max normalised components in [0, 1] (each is
     computed even when the config leaves it out of ``combined``); ``combined`` is the final
-    importance; ``action_change`` is ``||a_t - a_{t-1}||`` (0 at frame 0); ``gripper`` is g(t);
+    importance; ``action_change`` is ``||a_t - a_{t-1}||`` (0 at frame 0; of the median-filtered
+    actions when ``importance.action_filter`` > 1); ``gripper`` is g(t);
     ``transitions`` marks gripper-transition frames (all false without declared dims).
     All arrays are (N,); for a single trajectory N = T.
     """
@@ -110,6 +111,7 @@ def score_batch(
     if scale is not None:
         actions = actions / scale
 
+    actions = median_filter(actions, segments, cfg.action_filter)
     change, raw_change = action_change(actions, segments, out=buffers["action_change"])
     avi_raw = avi(
         actions, segments, k=cfg.avi_window, lam=cfg.avi_lambda, changes=(change, raw_change)

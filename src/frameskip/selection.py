@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from frameskip.cues.avi import action_change, action_scale
+from frameskip.cues.avi import action_change, action_scale, median_filter
 from frameskip.cues.gripper import gripper_transitions
 from frameskip.registry import Registry
 from frameskip.segments import Segments, check_finite
@@ -153,7 +153,9 @@ def _forced_for_config(inp: SelectionInputs) -> np.ndarray:
             scale = inp.scale
             if scale is None:
                 scale = action_scale(actions, cfg.importance.action_scaling)
-            _, change = action_change(actions if scale is None else actions / scale, segments)
+            scaled = actions if scale is None else actions / scale
+            scaled = median_filter(scaled, segments, cfg.importance.action_filter)
+            _, change = action_change(scaled, segments)
     return forced_mask(
         actions,
         segments,

@@ -86,3 +86,51 @@ def test_lag_square_norms_equal_the_one_shot_difference_exactly(n, lag):
     diff = actions[lag:] - actions[:-lag]
     expect = np.einsum("ij,ij->i", diff, diff)
     np.testing.assert_array_equal(lag_square_norms(actions, lag), expect)
+
+
+# -- the median filter of the ``robust`` preset ---------------------------------------------------
+
+
+def _jitter_trajectory() -> np.ndarray:
+    """(40, 2): constant motion, a 6-frame out-and-back jitter at 10..15, a lasting change of
+    direction at 25 and a gripper that closes at 30 (dim 1)."""
+    a = np.zeros((40, 2))
+    a[:, 0] = 0.5
+    a[10:13, 0] = 0.9
+    a[13:16, 0] = 0.1
+    a[25:, 0] = -0.5
+    a[30:, 1] = 1.0
+    return a
+
+
+def test_median_filter_removes_an_out_and_back_jitter_and_keeps_steps():
+    from frameskip.cues.avi import median_filter
+
+    a = _jitter_trajectory()
+    seg = Segments.from_lengths([40])
+    f = median_filter(a, seg, 7)
+    assert f.shape == a.shape
+    np.testing.assert_array_equal(f[5:20, 0], 0.5)  # the jitter is gone
+    np.testing.assert_array_equal(f[:25, 0][f[:25, 0] != 0.5], [])
+    np.testing.assert_array_equal(f[25:, 0], -0.5)  # the lasting change stays at frame 25
+    np.testing.assert_array_equal(f[:, 1], a[:, 1])  # the gripper step stays at frame 30
+    _, raw = action_change(a, seg)
+    _, filt = action_change(f, seg)
+    assert raw[10:17].max() > 0.3 and filt[10:17].max() == 0.0
+    assert filt[25] == pytest.approx(1.0) and filt[30] == pytest.approx(1.0)
+
+
+def test_median_filter_stays_inside_each_trajectory_and_width_one_is_identity():
+    from frameskip.cues.avi import median_filter
+
+    a = np.concatenate([np.zeros((5, 1)), np.ones((5, 1))])
+    seg = Segments.from_lengths([5, 5])
+    np.testing.assert_array_equal(median_filter(a, seg, 9), a)  # no value crosses the border
+    assert median_filter(a, seg, 1) is a
+    with pytest.raises(ValueError, match="odd"):
+        median_filter(a, seg, 4)
+    # blocks give the same values as one pass
+    rng = np.random.default_rng(0)
+    b = rng.normal(size=(1000, 3))
+    seg = Segments.from_lengths([1, 2, 300, 697])
+    np.testing.assert_array_equal(median_filter(b, seg, 5, block_rows=7), median_filter(b, seg, 5))

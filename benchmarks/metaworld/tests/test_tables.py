@@ -79,7 +79,7 @@ def test_table_shapes_with_intervals():
     md = to_markdown(tables)
     assert "Table 5" in md and "Table 3" in md and "| full-frame |" in md and "±" in md
     header = next(line for line in md.splitlines() if line.startswith("| variant"))
-    assert header.count("|") == len(TASKS) + 6  # name, tasks, Avg, 3 deltas
+    assert header.count("|") == len(TASKS) + 7  # name, tasks, Avg, 3 deltas, MDE
 
 
 def test_missing_and_stale_runs_are_reported():
@@ -147,6 +147,39 @@ def test_paired_interval_uses_per_seed_differences():
     assert one["t_lo"] is None and one["n_seeds"] == 1
     with pytest.raises(ValueError, match="same episodes"):
         paired_delta({0: arm[0]}, {0: base[0][:, :10]})
+
+
+def test_minimum_detectable_effect_matches_the_t_formula_and_scales_with_seeds():
+    from frameskip_metaworld.tables import minimum_detectable_effect
+    from scipy.stats import t
+
+    x = [0.1, -0.05, 0.02, 0.08, -0.01, 0.04]
+    sd, n = float(np.std(x, ddof=1)), len(x)
+    expected = (t.ppf(0.975, n - 1) + t.ppf(0.8, n - 1)) * sd / np.sqrt(n)
+    assert minimum_detectable_effect(x) == pytest.approx(expected)
+    assert minimum_detectable_effect(x * 4) < minimum_detectable_effect(x)  # more seeds
+    assert minimum_detectable_effect([0.1]) is None
+
+
+def test_paired_bootstrap_draws_the_shared_episodes_once_for_every_seed():
+    """Episode noise shared by every seed (the same hard episodes fail for all of them)
+    moves all seeds together: the crossed bootstrap sees it once and its interval covers the
+    spread the episode draw alone gives, computed here by hand."""
+    from frameskip_metaworld.tables import paired_delta
+
+    rng = np.random.default_rng(3)
+    n_seeds, n_eps = 8, 30
+    effect = rng.random((1, n_eps)) < 0.3  # the arm wins these episodes, for every seed
+    base = {k: np.zeros((1, n_eps), dtype=bool) for k in range(n_seeds)}
+    arm = {k: effect.copy() for k in range(n_seeds)}
+    p = paired_delta(arm, base, reps=2000, seed=0)
+    assert p["t_hi"] == pytest.approx(p["mean"])  # no seed-to-seed spread at all
+    # the only uncertainty is which episodes were drawn: a one-level bootstrap of 30 episodes
+    draws = rng.integers(0, n_eps, size=(4000, n_eps))
+    lo, hi = np.quantile(effect[0][draws].mean(axis=1), [0.025, 0.975])
+    assert p["boot_lo"] == pytest.approx(lo, abs=0.03) and p["boot_hi"] == pytest.approx(
+        hi, abs=0.03
+    )
 
 
 def test_steps_to_reach():

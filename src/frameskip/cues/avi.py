@@ -24,6 +24,38 @@ def action_scale(actions: np.ndarray, scaling: str) -> np.ndarray | None:
     return np.where(spread > 0, spread, 1.0)
 
 
+def median_filter(
+    actions: np.ndarray, segments: Segments, width: int, block_rows: int = 1 << 16
+) -> np.ndarray:
+    """Running median of each action dimension over ``width`` frames, per trajectory: (N, D).
+
+    The window is centred on t (``width`` odd) and clamped to the trajectory (edge frames
+    repeated), so no trajectory reads another's actions. ``width <= 1`` returns ``actions``
+    itself. Why a median: a brief out-and-back excursion (a corrective jitter: ``+v`` for a
+    few frames, then ``-v`` back, then the plan resumes) has no lasting effect and is
+    removed when it is shorter than about ``width`` frames, since the values on either side
+    outnumber it in every window; a lasting change (a pause that starts, a gripper that
+    closes, a new motion direction) is a step, which a median keeps in place. Computed in
+    blocks of ``block_rows`` frames, so the (block, width, D) temporary stays bounded.
+    """
+    if width <= 1:
+        return actions
+    if width % 2 == 0:
+        raise ValueError(f"the median filter width must be odd, got {width}")
+    n = segments.n_frames
+    half = width // 2
+    out = np.empty_like(actions)
+    first = segments.per_frame(segments.starts)
+    last = segments.per_frame(segments.offsets[1:] - 1)
+    taps = np.arange(-half, half + 1)
+    for lo in range(0, n, block_rows):
+        hi = min(lo + block_rows, n)
+        rows = np.arange(lo, hi)[:, None] + taps[None, :]
+        np.clip(rows, first[lo:hi, None], last[lo:hi, None], out=rows)
+        out[lo:hi] = np.median(actions[rows], axis=1)
+    return out
+
+
 BLOCK_ROWS = 1 << 14
 """Rows per block of :func:`lag_square_norms`: its temporary stays in the CPU cache."""
 

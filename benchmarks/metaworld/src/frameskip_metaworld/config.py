@@ -45,6 +45,17 @@ STUDY_VARIANTS: tuple[str, ...] = (FULL_FRAME, "random", "avi+tpi", "full", "ful
 """The regime study's arms: full-frame, random, ``avi+tpi``, ``full``, ``full`` with gap
 filling (no gap longer than 8 frames)."""
 
+ORACLE = "oracle"
+"""The positive control: frames within ``ORACLE_WINDOW`` of the simulator's recorded grasp,
+release and success events (closest first), the rest of each episode's K_r drawn uniformly
+at random (seeded by the training seed); not a library preset, it needs the simulator."""
+ORACLE_WINDOW = 4
+"""Half-width (frames) of the oracle's windows around each event."""
+
+CONVERGED_VARIANTS: tuple[str, ...] = (FULL_FRAME, "full", "random", ORACLE, "robust")
+"""The converged study's arms: full-frame, the paper's method, random, the oracle (positive
+control) and the ``robust`` preset (median-filtered action change, not in the paper)."""
+
 _SHORTHANDS = {"gap": ("pruning", "max_gap"), "kmin": ("pruning", "k_min")}
 
 
@@ -60,6 +71,8 @@ def parse_variant(name: str) -> tuple[str, dict]:
 
     if name == FULL_FRAME:
         return "full", {}
+    if name == ORACLE:
+        return "random", {}  # scored as random; the ranking comes from the events
     presets = sorted(PRESETS, key=len, reverse=True)
     base = next((p for p in presets if name == p or name.startswith(p + "+")), None)
     if base is None:
@@ -544,17 +557,34 @@ def _image() -> BenchConfig:
     )
 
 
+def _converged() -> BenchConfig:
+    """D1 trained to a plateau, powered: 12,000 steps (checkpoints every 3,000), warmup 5%,
+    16 paired seeds x 50 evaluation episodes per task, the oracle and ``robust`` arms."""
+    rich = _rich()
+    return rich.replace(
+        name="converged",
+        eval=dataclasses.replace(rich.eval, episodes=50),
+        variants=CONVERGED_VARIANTS,
+        budgets=(12_000,),
+        checkpoints=4,
+        warmup_fraction=0.05,
+        seeds=tuple(range(16)),
+    )
+
+
 CONFIGS: dict[str, BenchConfig] = {
     "default": BenchConfig(),
     "smoke": _smoke(),
     "rich": _rich(),
     "limited": _limited(),
     "image": _image(),
+    "converged": _converged(),
 }
 
 
 def get_config(name: str) -> BenchConfig:
-    """A named configuration (``default``, ``smoke``, ``rich``, ``limited``, ``image``)."""
+    """A named configuration (``default``, ``smoke``, ``rich``, ``limited``, ``image``,
+    ``converged``)."""
     if name not in CONFIGS:
         raise ValueError(f"unknown bench config {name!r}; valid: {', '.join(CONFIGS)}")
     return CONFIGS[name]

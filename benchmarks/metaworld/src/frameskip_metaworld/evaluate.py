@@ -4,8 +4,11 @@ Episode ``j`` of a task resets the environment to variant ``seed + j`` (disjoint
 demonstrations' seeds 0, 1, ...) and draws the policy's flow noise from a generator
 seeded with the same number, so an evaluation is a deterministic function of the policy
 and the seeds. Episodes run ``n_envs`` at a time in lockstep; the policy is always called
-on ``n_envs`` rows, so an episode's result does not depend on which episodes share its
-group (changing ``n_envs`` itself may change float rounding in the batched calls). The policy
+on ``n_envs`` rows and the episode of seed ``s`` always sits in row ``s % n_envs`` (CPU
+matrix kernels may round a row differently depending on its position in the batch), and
+every reset restores the physics to its as-built state, so an episode's result is the same
+bit for bit whichever episodes share its group or ran before it in the same environment
+(changing ``n_envs`` itself may change float rounding in the batched calls). The policy
 predicts a chunk of H actions from the current state and the first ``execute`` of them
 are executed before it re-plans (as in training, where chunks start at every frame). An
 episode succeeds as soon as ``info["success"]`` holds (Meta-World's convention) and fails
@@ -106,6 +109,7 @@ def evaluate_task(
             envs = pool.get(task, len(group))
             obs = np.stack([reset_variant(env, seeds[j]) for env, j in zip(envs, group)])
             gens = [torch.Generator().manual_seed(int(seeds[j])) for j in group]
+            rows = [int(seeds[j]) % spec.n_envs for j in group]  # distinct: seeds consecutive
             active = np.ones(len(group), dtype=bool)
             plan = np.zeros((len(group), execute, policy.action_dim), dtype=np.float32)
             for t in range(horizon):
@@ -113,13 +117,13 @@ def evaluate_task(
                 if live.size == 0:
                     break
                 if t % execute == 0:
-                    # Always a batch of n_envs rows (finished and missing episodes padded), so
-                    # an episode's floating-point result does not depend on its neighbours.
+                    # Always a batch of n_envs rows (finished and missing episodes padded), the
+                    # episode in its seed's row, so its rounding does not depend on neighbours.
                     noise = torch.zeros(spec.n_envs, chunk, policy.action_dim)
-                    for i in live:
-                        noise[i] = torch.randn(chunk, policy.action_dim, generator=gens[i])
                     state = torch.zeros(spec.n_envs, obs.shape[1])
-                    state[: len(group)] = torch.as_tensor(obs, dtype=torch.float32)
+                    for i in live:
+                        noise[rows[i]] = torch.randn(chunk, policy.action_dim, generator=gens[i])
+                        state[rows[i]] = torch.as_tensor(obs[i], dtype=torch.float32)
                     task_ids = torch.full((spec.n_envs,), int(task_id), dtype=torch.int64)
                     image = None
                     if image_size:
@@ -127,11 +131,11 @@ def evaluate_task(
                             spec.n_envs, image_size, image_size, 3, dtype=torch.uint8
                         )
                         for i in live:
-                            image[i] = torch.from_numpy(render_upright(envs[i]))
+                            image[rows[i]] = torch.from_numpy(render_upright(envs[i]))
                     acts = policy.sample(
                         state, task_ids, noise, steps=flow_steps, image=image
                     ).numpy()
-                    plan[live] = acts[live, :execute]
+                    plan[live] = acts[[rows[i] for i in live], :execute]
                 for i in live:
                     o, _, _, _, info = envs[i].step(plan[i, t % execute])
                     obs[i] = o

@@ -30,6 +30,8 @@ from frameskip.fileio import write_json_atomic
 from frameskip_metaworld.collect import Collection, collect
 from frameskip_metaworld.config import (
     FULL_FRAME,
+    ORACLE,
+    ORACLE_WINDOW,
     BenchConfig,
     RunSpec,
     digest,
@@ -71,6 +73,8 @@ def uses_seed(variant: str) -> bool:
     """Whether a variant's selection depends on the training seed (random selection)."""
     from frameskip.config import FrameSkipConfig
 
+    if variant == ORACLE:
+        return True  # its uniform fill is drawn per training seed
     name, overrides = parse_variant(variant)
     return FrameSkipConfig.from_dict({"preset": name, **overrides}).pruning.selection == "random"
 
@@ -361,6 +365,19 @@ def plan(
         if name in built:
             continue
         fs_cfg = frameskip_config(spec.variant, cfg, spec.seed)
+        if spec.variant == ORACLE:
+            from frameskip_metaworld.oracle import build_oracle_cache
+
+            oracle = build_oracle_cache(
+                collection,
+                fs_cfg,
+                ratios=cfg.cache_ratios,
+                out=out / CACHES_DIR / name,
+                window=ORACLE_WINDOW,
+                seed=spec.seed,
+            )
+            built[name] = (oracle, {"requested": None, "oracle_window": ORACLE_WINDOW})
+            continue
         built[name] = build_cache(
             collection.dataset,
             fs_cfg,

@@ -100,11 +100,50 @@ def make_env(
     if render:
         env.model.vis.quality.offsamples = 0
         env.model.light_castshadow[:] = 0
+    env._frameskip_pristine_model = model_arrays(env.model)
     return env
 
 
+def model_arrays(model: Any) -> dict[str, np.ndarray]:
+    """Copies of every writable numeric array of a ``mujoco.MjModel`` (positions, sizes,
+    colours, ... that a task's reset may change)."""
+    out = {}
+    for name in dir(model):
+        if name.startswith("_"):
+            continue
+        try:
+            value = getattr(model, name)
+        except Exception:  # noqa: BLE001 - some attributes raise on access
+            continue
+        if isinstance(value, np.ndarray) and value.flags.writeable and value.dtype.kind in "fiub":
+            out[name] = value.copy()
+    return out
+
+
+def restore_physics(env: Any) -> None:
+    """Put the simulator back to the state it was built in: ``mj_resetData`` (positions,
+    velocities, mocap targets, warm-start accelerations, time) and every model array a
+    previous reset may have changed (goal sites, object bodies), so that nothing of an
+    earlier episode reaches the next one."""
+    import mujoco
+
+    pristine = getattr(env, "_frameskip_pristine_model", None)
+    if pristine is not None:
+        for name, value in pristine.items():
+            np.copyto(getattr(env.model, name), value)
+    mujoco.mj_resetData(env.model, env.data)
+    mujoco.mj_forward(env.model, env.data)
+
+
 def reset_variant(env: Any, seed: int) -> np.ndarray:
-    """Reset ``env`` to the variant of ``seed``; returns the (39,) float64 observation."""
+    """Reset ``env`` to the variant of ``seed``; returns the (39,) float64 observation.
+
+    The physics is first restored to its as-built state (:func:`restore_physics`): Meta-World's
+    own reset runs its task's reset once from the *previous* episode's final state before
+    resetting the data, so without it an episode could depend, in its last bits, on which
+    episode ran before it in the same environment. With it, the episode is a function of
+    ``seed`` alone."""
+    restore_physics(env)
     env.seed(int(seed))
     obs, _ = env.reset()
     return np.asarray(obs, dtype=np.float64)

@@ -5,9 +5,12 @@
   rate is over the task's evaluation episodes). ``Avg`` averages the tasks per seed first.
   All arms share initialisation and sampler seeds and evaluation episodes, so the primary
   comparison is **paired** (``paired``): the per-seed difference of Avg to full-frame, with
-  a 95% Student-t interval over seeds and a 95% paired bootstrap (seeds resampled jointly
-  for both arms, then the same episodes for both). ``delta`` is the unpaired one beside it
-  (seeds resampled within each arm, then episodes within each seed and task).
+  a 95% Student-t interval over seeds, a 95% paired bootstrap and the minimum detectable
+  effect at 80% power from the observed paired SD (``mde``). Every training seed is
+  evaluated on the same episodes (variant seeds), so the bootstrap is crossed: one draw of
+  seeds and one draw of episodes per task per replicate, shared by both arms and by every
+  seed. ``delta`` is the unpaired one beside it (seeds resampled within each arm, then
+  episodes within each seed and task).
 * Curves (per step budget): the same arms evaluated at every checkpoint of one run each:
   mean and t-interval per checkpoint, the paired difference to full-frame per checkpoint,
   and the steps each arm needs to reach full-frame's final success (linear between
@@ -71,6 +74,28 @@ def seed_interval(values: Sequence[float]) -> dict:
     return {"mean": mean, "lo": mean - half, "hi": mean + half, "half": half, "n_seeds": int(n)}
 
 
+def t_power_quantile(df: int, power: float = 0.8) -> float:
+    """Student-t quantile at ``power`` (one-sided), for the detectable-effect formula."""
+    try:
+        from scipy.stats import t
+
+        return float(t.ppf(power, df))
+    except ImportError:  # pragma: no cover - scipy comes with scikit-learn
+        return 0.8416
+
+
+def minimum_detectable_effect(per_seed: Sequence[float], power: float = 0.8) -> float | None:
+    """Smallest true paired difference a two-sided 5% paired t-test over these seeds detects
+    with probability ``power``: ``(t_{0.975, n-1} + t_{power, n-1}) * sd / sqrt(n)``, sd the
+    observed SD of the per-seed differences. None with fewer than 2 seeds."""
+    x = np.asarray(per_seed, dtype=np.float64)
+    n = x.size
+    if n < 2:
+        return None
+    sd = float(x.std(ddof=1))
+    return (t_quantile(n - 1) + t_power_quantile(n - 1, power)) * sd / math.sqrt(n)
+
+
 def bootstrap_delta(
     arm: Sequence[np.ndarray], baseline: Sequence[np.ndarray], reps: int = BOOTSTRAP, seed: int = 0
 ) -> dict:
@@ -106,9 +131,14 @@ def paired_delta(
     Each argument maps a training seed to its (tasks, episodes) bool array of the *same*
     evaluation episodes. Returns the mean per-seed difference, its 95% Student-t interval
     over seeds (``t_lo``, ``t_hi``; None with one seed), the 95% paired bootstrap interval
-    (``boot_lo``, ``boot_hi``: seeds drawn jointly for both arms, then episodes drawn
-    jointly within each seed and task) and the per-seed differences. None without a
-    common seed.
+    (``boot_lo``, ``boot_hi``), the minimum detectable effect at 80% power (``mde``, see
+    :func:`minimum_detectable_effect`), the SD of the per-seed differences and the
+    per-seed differences. None without a common seed.
+
+    The bootstrap is crossed, as the design is: every seed of both arms is evaluated on the
+    same episodes, so a replicate draws the seeds once (shared by the arms) and, per task,
+    the episodes once (shared by the arms *and* by every seed), instead of counting episode
+    noise once per seed.
     """
     seeds = sorted(set(arm) & set(baseline))
     if not seeds:
@@ -123,10 +153,14 @@ def paired_delta(
     rng = np.random.default_rng(seed)
     n_seeds, n_tasks, n_eps = diff.shape
     pick_seeds = rng.integers(0, n_seeds, size=(reps, n_seeds))
-    pick_eps = rng.integers(0, n_eps, size=(reps, n_seeds, n_tasks, n_eps))
-    draws = diff[
-        pick_seeds[:, :, None, None], np.arange(n_tasks)[None, None, :, None], pick_eps
-    ].mean(axis=(1, 2, 3))
+    draws = np.empty(reps)
+    for lo_rep in range(0, reps, 250):  # bounded temporaries: (250, S, T, E)
+        n_rep = min(250, reps - lo_rep)
+        eps = rng.integers(0, n_eps, size=(n_rep, 1, n_tasks, n_eps))
+        seeds_ = pick_seeds[lo_rep : lo_rep + n_rep, :, None, None]
+        draws[lo_rep : lo_rep + n_rep] = diff[
+            seeds_, np.arange(n_tasks)[None, None, :, None], eps
+        ].mean(axis=(1, 2, 3))
     lo, hi = np.quantile(draws, [0.025, 0.975])
     return {
         "mean": float(per_seed.mean()),
@@ -135,6 +169,8 @@ def paired_delta(
         "t_half": stat["half"],
         "boot_lo": float(lo),
         "boot_hi": float(hi),
+        "mde": minimum_detectable_effect(per_seed),
+        "sd": float(per_seed.std(ddof=1)) if n_seeds > 1 else None,
         "n_seeds": n_seeds,
         "seeds": seeds,
         "per_seed": [float(x) for x in per_seed],
@@ -540,17 +576,24 @@ def _table(head: str, rows: list[dict], key: str, tasks: list[str], fmt) -> list
     lines = [
         f"| {head} | "
         + " | ".join(_short(t) for t in tasks)
-        + " | Avg | Δ paired (95% t) | Δ paired (95% bootstrap) | Δ unpaired (95% bootstrap) |",
-        "|---" * (len(tasks) + 5) + "|",
+        + " | Avg | Δ paired (95% t) | Δ paired (95% bootstrap) | MDE (80% power) "
+        "| Δ unpaired (95% bootstrap) |",
+        "|---" * (len(tasks) + 6) + "|",
     ]
     for row in rows:
         cells = " | ".join(_cell(row["cells"][t]) for t in tasks)
         paired = row.get("paired")
         lines.append(
             f"| {fmt(row[key])} | {cells} | **{_cell(row['avg'])}** | {_paired(paired)} | "
-            f"{_paired(paired, 'boot')} | {_delta(row.get('delta'))} |"
+            f"{_paired(paired, 'boot')} | {_mde(paired)} | {_delta(row.get('delta'))} |"
         )
     return lines
+
+
+def _mde(p: dict | None) -> str:
+    if not p or p.get("mde") is None:
+        return "—"
+    return f"{p['mde']:.3f}"
 
 
 def _paired_cell(p: dict | None) -> str:
@@ -563,6 +606,22 @@ def _paired_cell(p: dict | None) -> str:
         f"{p['mean']:+.3f} [{p['t_lo']:+.3f}, {p['t_hi']:+.3f}] / "
         f"[{p['boot_lo']:+.3f}, {p['boot_hi']:+.3f}]"
     )
+
+
+def _paired_rows(caption: str, arms: dict, marks, cell) -> list[str]:
+    """A captioned arm x checkpoint table of ``cell(paired difference)``; arms without a
+    paired difference (the baseline) are left out."""
+    lines = [
+        "",
+        caption,
+        "",
+        "| arm | " + " | ".join(f"step {m}" for m in marks) + " |",
+        "|---" * (len(marks) + 1) + "|",
+    ]
+    for name, arm in arms.items():
+        if arm.get("paired"):
+            lines.append(f"| {name} | " + " | ".join(cell(p) for p in arm["paired"]) + " |")
+    return lines
 
 
 def curves_markdown(curves: list[dict]) -> list[str]:
@@ -587,19 +646,20 @@ def curves_markdown(curves: list[dict]) -> list[str]:
                 stat = {"mean": mean, "half": None if lo is None else (hi - lo) / 2, "n_seeds": k}
                 cells.append(_cell(stat))
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
-        lines += [
-            "",
+        lines += _paired_rows(
             "Paired difference to full-frame per checkpoint: mean of the per-seed differences "
             "[95% t-interval] / [95% paired bootstrap].",
-            "",
-            "| arm | " + " | ".join(f"step {m}" for m in marks) + " |",
-            "|---" * (len(marks) + 1) + "|",
-        ]
-        for name, arm in arms.items():
-            if not arm.get("paired"):
-                continue
-            cells = [_paired_cell(p) for p in arm["paired"]]
-            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+            arms,
+            marks,
+            _paired_cell,
+        )
+        lines += _paired_rows(
+            "Minimum detectable paired effect at 80% power (two-sided 5% paired t-test over "
+            "seeds, from the observed SD of the per-seed differences) per checkpoint.",
+            arms,
+            marks,
+            _mde,
+        )
         target = cv.get("target")
         lines += [
             "",
