@@ -5,12 +5,12 @@ SHELL := /bin/bash
 PYTHON ?= $(shell for p in python3.12 $$HOME/.pyenv/versions/3.12*/bin/python3.12 /usr/bin/python3.12 /usr/local/bin/python3.12; do $$p -c 'import sys' >/dev/null 2>&1 && { echo $$p; break; }; done)
 VENV := .venv
 BIN := $(VENV)/bin
-EXTRAS := data,lerobot,vac,report,rlds,torch,dev
+EXTRAS := data,lerobot,vac,report,rlds,torch,docs,dev
 # The Meta-World harness: its own package (metaworld, gymnasium), installed editable.
 HARNESS := benchmarks/metaworld
 STAMP := $(VENV)/.installed-$(EXTRAS)
 
-.PHONY: setup system-deps demo test test-fast lint format bench clean
+.PHONY: setup system-deps demo test test-fast lint format docs bench clean
 
 $(STAMP): pyproject.toml $(HARNESS)/pyproject.toml
 	@test -n "$(PYTHON)" || { echo "error: Python 3.12 not found (set PYTHON=/path/to/python3.12)"; exit 1; }
@@ -41,11 +41,18 @@ lint: setup
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-test: lint  ## lint, then the whole test suite
+test: lint docs  ## lint, the documentation site (strict), then the whole test suite
 	$(BIN)/pytest -q
 
 test-fast: setup  ## the fast core only (no slow or integration tests), in seconds
 	$(BIN)/pytest -q -m "not slow and not integration"
+
+# The documentation site into site/, offline. Strict (mkdocs.yml): a broken link or anchor,
+# a page missing from the nav, a reference that does not resolve or a docstring that does
+# not render fails the build. (No --quiet: it hides the warnings strict mode counts.)
+docs: setup
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+	@echo "docs: site/index.html"
 
 format: setup
 	$(BIN)/ruff format .
@@ -56,4 +63,4 @@ bench: setup
 	$(BIN)/python benchmarks/bench_cache.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache build src/*.egg-info
+	rm -rf $(VENV) .pytest_cache .ruff_cache build site src/*.egg-info

@@ -7,8 +7,12 @@ trajectories; the two must select exactly the same frames. The two are timed in 
 rounds (best of a few library runs, one reference run per round); the speed-up printed is
 the median of the per-round ratios, with their range.
 
+Then the default thread count against one thread, at the same size and at
+``--large-factor`` times it (the trajectories repeated under fresh episode ids), also in
+alternating rounds: the default must never be slower than one thread.
+
     python benchmarks/bench_core.py [--trajectories 2000] [--reference-trajectories 100]
-                                    [--rounds 7] [--repeats 3]
+                                    [--rounds 7] [--repeats 3] [--large-factor 8]
 """
 
 from __future__ import annotations
@@ -18,7 +22,10 @@ import math
 import statistics
 import time
 
+import numpy as np
+
 import frameskip
+from frameskip.api import default_threads, thread_count
 from frameskip.testing import make_set
 
 RATIOS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 1.0)
@@ -99,12 +106,53 @@ def reference_trajectory(actions: list[list[float]], ratios) -> dict[float, list
     return out
 
 
+def compare_threads(actions, lengths, rounds: int, repeats: int) -> dict:
+    """Frames/s of the default thread count and of one thread, timed in alternating rounds
+    (best of ``repeats`` runs each); the median and range of the per-round ratios."""
+    n_frames = int(lengths.sum())
+    episodes = np.arange(lengths.size)
+
+    def best(threads):
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            frameskip.score_and_prune_batch(
+                actions,
+                lengths,
+                RATIOS,
+                gripper_dims=[GRIPPER],
+                episode_indices=episodes,
+                threads=threads,
+            )
+            times.append(time.perf_counter() - start)
+        return n_frames / min(times)
+
+    best(None)  # warm-up
+    default_fps, one_fps = [], []
+    for _ in range(rounds):
+        default_fps.append(best(None))
+        one_fps.append(best(1))
+    ratios = sorted(d / o for d, o in zip(default_fps, one_fps))
+    return {
+        "frames": n_frames,
+        "trajectories": int(lengths.size),
+        "threads": thread_count(None, n_frames),
+        "default": statistics.median(default_fps),
+        "one": statistics.median(one_fps),
+        "ratio": statistics.median(ratios),
+        "range": (ratios[0], ratios[-1]),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trajectories", type=int, default=2000)
     parser.add_argument("--reference-trajectories", type=int, default=100)
     parser.add_argument("--rounds", type=int, default=7, help="alternating library/reference")
     parser.add_argument("--repeats", type=int, default=3, help="library runs per round")
+    parser.add_argument(
+        "--large-factor", type=int, default=8, help="the large size, in copies of the set"
+    )
     args = parser.parse_args()
 
     data = make_set(args.trajectories, min_len=60, max_len=400, seed=0)
@@ -156,6 +204,19 @@ def main() -> None:
         f"agreement : {k * len(RATIOS) - mismatches}/{k * len(RATIOS)} (trajectory, ratio) "
         "selections identical"
     )
+    sizes = [(data.actions, data.lengths)]
+    if args.large_factor > 1:
+        k = args.large_factor
+        sizes.append((np.concatenate([data.actions] * k), np.concatenate([data.lengths] * k)))
+    print(f"threads   : default for this machine: up to {default_threads()} (usable CPUs)")
+    for actions, lengths in sizes:
+        t = compare_threads(actions, lengths, args.rounds, args.repeats)
+        print(
+            f"threads   : {t['frames']:>10,} frames ({t['trajectories']:,} trajectories): "
+            f"default ({t['threads']} thread{'s' if t['threads'] > 1 else ''}) "
+            f"{t['default'] / 1e6:6.2f} M frames/s, 1 thread {t['one'] / 1e6:6.2f} M frames/s: "
+            f"{t['ratio']:.2f}x (per-round range {t['range'][0]:.2f}-{t['range'][1]:.2f}x)"
+        )
     if mismatches:
         raise SystemExit("library and reference disagree")
 

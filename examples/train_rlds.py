@@ -1,10 +1,11 @@
 """Train a small TensorFlow policy through FrameSkip on an RLDS dataset with tf.data.
 
 The pipeline has the shape of an Octo-style loader: episodes are read from the RLDS
-builder directory as trajectories, the actions are chunked per trajectory, FrameSkip's
-``TrajectoryRemap`` gathers the steps at the remapped timesteps, the trajectories are
-flattened into frames, shuffled and batched; ``frameskip_batches`` interleaves a full-frame
-and a pruned branch by the ratio schedule (warmup, then 5 pruned : 1 full). The model is
+builder directory as trajectories, the actions are chunked per trajectory, FrameSkip
+gathers the steps at the remapped timesteps (matching each trajectory to its cached
+episode by its TFDS id), the trajectories are flattened into frames, shuffled and batched;
+``frameskip_batches`` serves the ratio schedule (warmup, then 5 pruned : 1 full) from one
+reader. The model is
 an MLP from the state to an action chunk. The RLDS dataset (a scripted pick-and-place,
 written by the TFDS writer) is created unless --rlds points at a builder directory.
 
@@ -41,7 +42,7 @@ def chunk(traj: dict) -> dict:
     return {
         "state": traj["observation"]["state"],
         "actions": tf.gather(actions, index),
-        "frameskip_episode": traj["frameskip_episode"],
+        "tfds_id": traj["tfds_id"],  # what FrameSkip matches the episode by
     }
 
 
@@ -66,7 +67,7 @@ def main() -> None:
 
     def build(remap):
         frames = trajectories.map(remap).map(
-            lambda t: {k: v for k, v in t.items() if k != "frameskip_episode"}
+            lambda t: {k: v for k, v in t.items() if k != "tfds_id"}
         )
         frames = frames.flat_map(tf.data.Dataset.from_tensor_slices)
         return frames.repeat().shuffle(2048, seed=0).batch(args.batch_size).prefetch(2)

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -75,13 +77,31 @@ def no_inherited_video_decoders():
     yield
 
 
-@pytest.fixture(scope="session", autouse=True)
-def hf_offline(tmp_path_factory):
-    """Keep every Hugging Face / LeRobot cache inside the test tmp dir, offline."""
+_HF_BASE = pytest.StashKey[tuple[Path, contextlib.ExitStack]]()
+
+
+def pytest_configure(config):
+    """Keep every Hugging Face / LeRobot cache in a temporary folder, offline, from before
+    any test module is imported: ``lerobot`` and ``huggingface_hub`` read HF_LEROBOT_HOME
+    and HF_HUB_OFFLINE once, when imported, and test modules import them while collected."""
     from frameskip.testing.environment import offline_hub
 
-    with offline_hub(tmp_path_factory.mktemp("hf")) as base:
-        yield base
+    base = Path(tempfile.mkdtemp(prefix="frameskip-hf-"))
+    stack = contextlib.ExitStack()
+    stack.callback(shutil.rmtree, base, True)
+    stack.enter_context(offline_hub(base))
+    config.stash[_HF_BASE] = (base, stack)
+
+
+def pytest_unconfigure(config):
+    if _HF_BASE in config.stash:
+        config.stash[_HF_BASE][1].close()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def hf_offline(pytestconfig):
+    """The folder holding every Hugging Face / LeRobot cache of this run (offline)."""
+    return pytestconfig.stash[_HF_BASE][0]
 
 
 @pytest.fixture(scope="session")

@@ -128,3 +128,39 @@ def test_scores_out_buffers_receive_the_scores(monkeypatch):
         frameskip.score_and_prune_batch(
             data.actions, data.lengths, [0.2], scores_out={"avi": np.zeros(3)}
         )
+
+
+def test_default_threads_need_enough_frames_each(monkeypatch):
+    monkeypatch.setattr(api, "default_threads", lambda: 4)
+    per = api.THREAD_MIN_FRAMES
+    assert api.thread_count(None, per - 1) == 1
+    assert api.thread_count(None, 2 * per) == 2
+    assert api.thread_count(None, 100 * per) == 4
+    assert api.thread_count(3, 10) == 3  # a count asked for is kept
+    assert api.thread_count(0, 10) == 1
+
+
+def test_the_default_thread_count_gives_the_one_thread_result(monkeypatch):
+    data = make_set(40, seed=2)
+    ratios = [0.1, 0.3, 1.0]
+    one = frameskip.score_and_prune_batch(
+        data.actions, data.lengths, ratios, gripper_dims=[6], threads=1
+    )
+    pools = []
+
+    class RecordingPool(api.ThreadPoolExecutor):
+        def __init__(self, workers):
+            pools.append(workers)
+            super().__init__(workers)
+
+    monkeypatch.setattr(api, "ThreadPoolExecutor", RecordingPool)
+    monkeypatch.setattr(api, "CHUNK_FRAMES", 500)
+    monkeypatch.setattr(api, "THREAD_MIN_FRAMES", 1000)
+    monkeypatch.setattr(api, "default_threads", lambda: 3)
+    default = frameskip.score_and_prune_batch(data.actions, data.lengths, ratios, gripper_dims=[6])
+    assert pools == [3]  # the default used every thread: the batch has enough frames
+    for r in ratios:
+        np.testing.assert_array_equal(default[r].indices, one[r].indices)
+        np.testing.assert_array_equal(default[r].offsets, one[r].offsets)
+    for field in frameskip.scoring.SCORE_FIELDS:
+        np.testing.assert_array_equal(getattr(default.scores, field), getattr(one.scores, field))

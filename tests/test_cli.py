@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -132,6 +134,7 @@ def test_verify_command_passes_a_good_cache_and_names_a_broken_file(tmp_path, pi
         assert ok.exit_code == 0, ok.output
         assert f"verified ({level})" in ok.output
     file = tmp_path / "c" / read_pointer(tmp_path / "c") / "scores" / "avi.npy"
+    os.chmod(file, 0o644)  # a build leaves it read-only
     np.save(file, np.load(file)[::-1].copy())  # same size, same range: only the checksum
     bad = CliRunner().invoke(main, ["verify", str(tmp_path / "c")])
     assert bad.exit_code == 1 and "scores/avi.npy fails its checksum" in bad.output
@@ -163,7 +166,8 @@ def _bad_inputs(tmp_path):
     "args, code, message",
     [
         (["score", "{tmp}/empty"], 1, "{tmp}/empty has no meta/info.json; expected one of"),
-        (["score", "{tmp}/missing"], 2, "'{tmp}/missing' does not exist"),
+        (["score", "{tmp}/missing"], 1, "{tmp}/missing does not exist; expected one of"),
+        (["score", "{tmp}/missing", "--revision", "v3.0"], 1, "'{tmp}/missing' is not one"),
         (["info", "{tmp}/corrupt-cache"], 1, "manifest.json is not JSON"),
         (["score", "{ds}", "--ratios", "0.2,abc"], 2, "expected numbers like '0.1,0.2,1.0'"),
         (["score", "{ds}", "--ratios", "0"], 2, "retention ratio must be in (0, 1], got 0.0"),
@@ -203,6 +207,7 @@ def test_a_truncated_cache_array_is_an_error_not_aborted(tmp_path, pick_place):
     from frameskip import Cache
 
     cache = Cache.build([ep["actions"] for ep in pick_place[:3]], ratios=[0.2], out=tmp_path / "c")
+    os.chmod(cache.generation_path / "episodes.npy", 0o644)  # a build leaves it read-only
     (cache.generation_path / "episodes.npy").write_bytes(b"")  # truncated to nothing
     result = CliRunner().invoke(main, ["info", str(cache.path)])
     assert result.exit_code == 1 and isinstance(result.exception, SystemExit)
@@ -225,5 +230,5 @@ def test_bench_without_the_harness_names_the_install_step(monkeypatch):
         monkeypatch.delitem(sys.modules, name)
     monkeypatch.setitem(sys.modules, "frameskip_metaworld", None)  # import fails
     result = CliRunner().invoke(main, ["bench", "run", "--config", "smoke"])
-    assert result.exit_code == 1
+    assert result.exit_code == 2  # a missing optional package, as for the extras
     assert "pip install -e benchmarks/metaworld" in result.output

@@ -3,6 +3,7 @@ import pytest
 from click.testing import CliRunner
 
 from frameskip.cliutils import INTS, RATIOS, FriendlyGroup, error_message, friendly
+from frameskip.extras import require
 
 
 @click.command()
@@ -98,3 +99,46 @@ def test_import_errors_get_the_hint():
     result = CliRunner().invoke(needs_extra, [])
     assert result.exit_code == 1
     assert "No module named 'matplotlib' (pip install 'frameskip[report]')" in result.output
+
+
+@group.command("needs")
+@click.argument("what")
+def needs(what):
+    if what == "torch":
+        raise ModuleNotFoundError("No module named 'torch'", name="torch")
+    if what == "required":
+        require("no_such_module", "report", "plotting")
+    raise ModuleNotFoundError("No module named 'no_such_module'", name="no_such_module")
+
+
+@pytest.mark.parametrize(
+    "what, message",
+    [
+        ("torch", "Error: `group needs` needs torch: pip install 'frameskip[torch]'\n"),
+        ("required", "Error: plotting needs no_such_module: pip install 'frameskip[report]'\n"),
+    ],
+)
+def test_a_missing_extra_is_one_line_and_a_usage_error(what, message):
+    result = CliRunner().invoke(group, ["needs", what])
+    assert result.exit_code == 2 and isinstance(result.exception, SystemExit)
+    assert result.output == message
+
+
+def test_a_missing_module_that_is_no_extra_is_not_hidden():
+    result = CliRunner().invoke(group, ["needs", "other"])
+    assert isinstance(result.exception, ModuleNotFoundError)
+
+
+def test_a_single_command_names_itself_in_the_message(monkeypatch):
+    import sys
+
+    @click.command("plot")
+    @friendly()
+    def plot():
+        import matplotlib.pyplot  # noqa: F401
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # as if not installed
+    monkeypatch.setitem(sys.modules, "matplotlib.pyplot", None)
+    result = CliRunner().invoke(plot, [])
+    assert result.exit_code == 2
+    assert result.output == "Error: `plot` needs matplotlib: pip install 'frameskip[report]'\n"

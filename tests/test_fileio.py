@@ -47,6 +47,25 @@ def test_atomic_directory(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["store"]
 
 
+def test_make_read_only_drops_write_permission_of_files_not_folders(tmp_path):
+    (tmp_path / "a" / "b").mkdir(parents=True)
+    (tmp_path / "a" / "x.npy").write_bytes(b"x")
+    (tmp_path / "a" / "b" / "y.json").write_text("{}")
+    already = tmp_path / "a" / "z.bin"
+    already.write_bytes(b"z")
+    os.chmod(already, 0o444)
+    before = already.stat().st_ctime_ns
+    os.symlink(tmp_path / "a" / "x.npy", tmp_path / "a" / "link")
+    fileio.make_read_only(tmp_path / "a")
+    for name in ("x.npy", "b/y.json", "z.bin"):
+        assert (tmp_path / "a" / name).stat().st_mode & 0o7777 == 0o444, name
+    assert already.stat().st_ctime_ns == before  # left alone: a shared inode keeps its times
+    assert (tmp_path / "a" / "b").stat().st_mode & 0o200  # folders stay writable
+    if os.geteuid() != 0:  # a superuser writes anyway
+        with pytest.raises(PermissionError):
+            open(tmp_path / "a" / "x.npy", "r+b")
+
+
 def test_remove_temporaries_only_touches_this_targets_leftovers(tmp_path):
     target = tmp_path / "store"
     stale_dir = fileio.temporary_sibling(target)

@@ -22,6 +22,8 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
 
 from frameskip import Cache  # noqa: E402
 from frameskip.framestore import (  # noqa: E402
+    Codec,
+    CodecError,
     FrameStore,
     LeRobotRows,
     StoreError,
@@ -81,6 +83,213 @@ class CountingDecoder:
         monkeypatch.setattr(video_utils, "decode_video_frames_torchcodec", counting)
 
 
+JPEG_MAE, JPEG_PSNR = 3.0, 30.0  # q90 on these 48 px renders (uint8 levels, dB); see docs
+
+
+@pytest.fixture(scope="module")
+def png_store(two_cameras):
+    root, cache = two_cameras
+    return FrameStore.load(build_store(cache, 0.2, delta_indices=[-1, 0], codec="png").path)
+
+
+@pytest.fixture(scope="module")
+def jpeg_store(two_cameras):
+    root, cache = two_cameras
+    return FrameStore.load(build_store(cache, 0.2, delta_indices=[-1, 0], codec="jpeg").path)
+
+
+def test_codec_settings_are_validated():
+    assert Codec.of("jpeg") == Codec("jpeg", 90) and Codec.of("jpeg", 75).label == "jpeg-q75"
+    assert Codec.of("png").exact and not Codec.of("jpeg").exact and not Codec.of().encoded
+    with pytest.raises(CodecError, match="unknown frame codec 'webp'"):
+        Codec.of("webp")
+    with pytest.raises(CodecError, match="jpeg codec only"):
+        Codec.of("png", 90)
+    with pytest.raises(CodecError, match=r"\[1, 100\], got 0"):
+        Codec.of("jpeg", 0)
+    with pytest.raises(CodecError, match="not 2"):
+        Codec.of("jpeg").check_shape([2, 8, 8])
+
+
+def test_error_statistics_of_a_known_difference():
+    from frameskip.framestore.codec import ErrorStats
+
+    reference = np.full((2, 3, 4, 4), 100, dtype=np.uint8)
+    stored = reference.copy()
+    stored[1] += 2  # frame 1 off by 2 everywhere: MSE 4 there, 2 over both frames
+    stats = ErrorStats()
+    stats.add(stored[:1], reference[:1])
+    other = ErrorStats()
+    other.add(stored[1:], reference[1:])
+    stats.merge(other)  # blocks and ranks add up
+    record = stats.record()
+    assert record["mae"] == 1.0 and record["max_abs_error"] == 2 and record["pixels"] == 96
+    assert record["psnr_db"] == pytest.approx(10 * np.log10(255**2 / 2), abs=1e-3)
+    assert record["min_frame_psnr_db"] == pytest.approx(10 * np.log10(255**2 / 4), abs=1e-3)
+    exact = ErrorStats()
+    exact.add(reference, reference)
+    assert exact.record()["psnr_db"] is None and exact.record()["max_abs_error"] == 0
+
+
+def test_png_store_is_exact_and_serves_items_equal_to_the_base(
+    two_cameras, store, png_store, monkeypatch
+):
+    root, cache = two_cameras
+    assert png_store.path == default_store_path(cache, 0.2, Codec.of("png")) != store.path
+    assert png_store.codec == Codec("png") and png_store.manifest["parts"] == [
+        0,
+        store.positions.size,
+    ]
+    every = np.arange(store.positions.size)
+    for key in (FRONT, WRIST):
+        assert np.array_equal(png_store.frames(key, every), store.camera(key)), key
+        assert png_store.manifest["errors"][key]["max_abs_error"] == 0
+    assert png_store.bytes() < store.bytes()
+    base = open_base(root, delta_timestamps=DELTA)
+    ds = FrameSkipDataset(base, cache, frames=png_store.path)
+    decoder = CountingDecoder(monkeypatch)
+    indices = list(range(0, len(base), 2))
+    pruned = ds.__getitems__([(i, 0.2) for i in indices])
+    assert decoder.calls == 0
+    for i, item in zip(indices, pruned):
+        assert_same_item(item, base[ds.remap_index(i, 0.2)])
+    for i, item in zip(indices, ds.__getitems__([(i, 1.0) for i in indices])):
+        assert_same_item(item, base[i])
+    uint8 = open_base(root, delta_timestamps=DELTA, return_uint8=True)
+    ds = FrameSkipDataset(uint8, cache, frames=png_store)
+    for i in (0, 9, len(base) - 1):
+        assert_same_item(ds[(i, 0.2)], uint8[ds.remap_index(i, 0.2)])
+
+
+def test_jpeg_store_items_are_the_base_items_within_the_stated_tolerance(
+    two_cameras, store, jpeg_store, tmp_path, monkeypatch
+):
+    root, cache = two_cameras
+    assert jpeg_store.codec == Codec("jpeg", 90)
+    assert jpeg_store.path.name.endswith(".frames-r0.2-jpeg-q90")
+    every = np.arange(store.positions.size)
+    for key in (FRONT, WRIST):
+        decoded = jpeg_store.frames(key, every).astype(np.int16)
+        video = store.camera(key).astype(np.int16)  # the video-decoded frames, exactly
+        mae = float(np.abs(decoded - video).mean())
+        psnr = 10 * np.log10(255**2 / float(((decoded - video) ** 2).mean()))
+        recorded = jpeg_store.manifest["errors"][key]
+        assert recorded["mae"] == pytest.approx(mae) and recorded["pixels"] == video.size
+        assert recorded["psnr_db"] == pytest.approx(psnr, abs=1e-3)
+        assert 0 < mae <= JPEG_MAE and psnr >= JPEG_PSNR, (key, mae, psnr)
+    assert jpeg_store.bytes() * 3 < store.bytes()
+    base = open_base(root, delta_timestamps=DELTA)
+    ds = FrameSkipDataset(base, cache, frames=jpeg_store)
+    decoder = CountingDecoder(monkeypatch)
+    indices = list(range(1, len(base), 3))
+    pruned = ds.__getitems__([(i, 0.2) for i in indices])
+    assert decoder.calls == 0
+    for i, item in zip(indices, pruned):
+        want = base[ds.remap_index(i, 0.2)]
+        cameras = {FRONT, WRIST}
+        assert_same_item(
+            {k: v for k, v in item.items() if k not in cameras},
+            {k: v for k, v in want.items() if k not in cameras},
+        )
+        for key in cameras:
+            got, ref = item[key], want[key]
+            assert got.dtype == ref.dtype == torch.float32 and got.shape == ref.shape
+            assert float((got - ref).abs().mean()) * 255 <= JPEG_MAE
+    # Blocks are encoded alone: another block size writes the same bytes.
+    again = build_store(
+        cache, 0.2, delta_indices=[-1, 0], codec="jpeg", chunk=3, out=tmp_path / "b"
+    )
+    name = f"cameras/{FRONT}.part-00000.bin"
+    assert (again.path / name).read_bytes() == (jpeg_store.path / name).read_bytes()
+
+
+def test_encoded_build_streams_block_by_block(two_cameras, tmp_path, monkeypatch):
+    """Each block of decoded frames is encoded and on disk before the next one is decoded:
+    the build holds one block, whatever the dataset size."""
+    from frameskip.framestore.decode import _Decoder
+
+    root, cache = two_cameras
+    out = tmp_path / "streamed"
+    written: list[int] = []
+    original = _Decoder.__call__
+
+    def watching(self, episode, key, timestamps, **kwargs):
+        parts = list(tmp_path.glob(f".{out.name}.tmp-*/cameras/{FRONT}.part-00000.bin"))
+        if key == FRONT and parts:
+            written.append(parts[0].stat().st_size)
+        return original(self, episode, key, timestamps, **kwargs)
+
+    monkeypatch.setattr(_Decoder, "__call__", watching)
+    report = build_store(cache, 0.2, cameras=[FRONT], codec="jpeg", chunk=2, out=out)
+    assert len(written) >= report.frames // 2 - 1  # one call per block of 2 frames
+    assert written[0] == 0 and all(b >= a for a, b in zip(written, written[1:]))
+    assert written[len(written) // 2] > 0  # half-way through, frames already reached the file
+
+
+def test_codec_and_quality_are_part_of_the_fingerprint(two_cameras, jpeg_store, tmp_path):
+    root, cache = two_cameras
+    out = tmp_path / "q"
+    build_store(cache, 0.2, codec="jpeg", quality=80, out=out)
+    with pytest.raises(StoreMismatchError, match="codec.quality: store 80, now 90"):
+        build_store(cache, 0.2, codec="jpeg", out=out)
+    with pytest.raises(StoreMismatchError, match='codec.name: store "jpeg", now "png"'):
+        build_store(cache, 0.2, codec="png", out=out)
+    with pytest.raises(StoreMismatchError, match='codec.name: store "jpeg", now "raw"'):
+        build_store(cache, 0.2, out=out)
+    assert not build_store(cache, 0.2, codec="jpeg", quality=80, out=out).rebuilt
+    assert build_store(cache, 0.2, codec="png", out=out, force=True).codec == "png"
+
+
+def _writable_copy(source, target):
+    import shutil
+
+    shutil.copytree(source, target)
+    for path in target.rglob("*"):
+        path.chmod(0o755 if path.is_dir() else 0o644)
+    return target
+
+
+def test_damaged_encoded_stores_are_refused_naming_the_file(jpeg_store, tmp_path):
+    data = f"cameras/{FRONT}.part-00000.bin"
+    offsets_name = f"cameras/{FRONT}.part-00000.offsets.npy"
+    copy = _writable_copy(jpeg_store.path, tmp_path / "cut")
+    (copy / data).write_bytes((copy / data).read_bytes()[:-10])
+    with pytest.raises(StoreError, match=f"offsets.npy: offsets span .* {data} holds"):
+        FrameStore.load(copy)
+    copy = _writable_copy(jpeg_store.path, tmp_path / "order")
+    offsets = np.load(copy / offsets_name)
+    offsets[3], offsets[4] = offsets[4], offsets[3]
+    np.save(copy / offsets_name, offsets)
+    with pytest.raises(StoreError, match="offsets do not grow at frame 3"):
+        FrameStore.load(copy)
+    copy = _writable_copy(jpeg_store.path, tmp_path / "garbage")
+    raw = bytearray((copy / data).read_bytes())
+    begin, end = int(offsets[5]), int(offsets[6])
+    raw[begin:end] = b"\x00" * (end - begin)  # frame 5 is no JPEG any more
+    (copy / data).write_bytes(bytes(raw))
+    damaged = FrameStore.load(copy)  # bounds hold; the frame itself is refused when read
+    with pytest.raises(StoreError, match=rf"{data}: frame 5 \(bytes {begin}-{end}\) does not"):
+        damaged.frames(FRONT, [4, 5])
+    copy = _writable_copy(jpeg_store.path, tmp_path / "manifest")
+    manifest = json.loads((copy / "manifest.json").read_text())
+    for field, value, message in [
+        ("parts", [0, 5], "parts is"),
+        ("cameras", {"../x": [3, 48, 48]}, "not a plain file name"),
+        ("cameras", {FRONT: [3, 48]}, "not \\[channels"),
+        ("codec", {"name": "gif"}, "unknown frame codec"),
+        ("format", "frameskip-frames/1", "older version"),
+    ]:
+        (copy / "manifest.json").write_text(json.dumps({**manifest, field: value}))
+        with pytest.raises(StoreError, match=message):
+            FrameStore.load(copy)
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    (copy / offsets_name).unlink()
+    with pytest.raises(StoreError, match="offsets.npy is missing"):
+        FrameStore.load(copy)
+    with pytest.raises(StoreError, match="holds jpeg-q90 frames, not a raw array"):
+        jpeg_store.camera(FRONT)
+
+
 def test_needed_frames_are_retained_frames_and_their_offsets():
     got = needed_frames(np.array([0, 4, 9]), 10, [-1, 0, 2])
     assert got.tolist() == [0, 2, 3, 4, 6, 8, 9]
@@ -136,6 +345,32 @@ def test_pruned_items_come_from_the_store_equal_to_the_base(two_cameras, store, 
     ds = FrameSkipDataset(flipped, cache, frames=store)
     for i in (1, 17, len(base) - 1):
         assert_same_item(ds[(i, 0.2)], flipped[ds.remap_index(i, 0.2)])
+
+
+def test_items_kept_across_batches_keep_their_frames(two_cameras, store, jpeg_store):
+    """Batches are read into arrays reused from batch to batch only once no item of the
+    previous batch holds them: items a caller keeps are never overwritten."""
+    root, cache = two_cameras
+    for uint8, frames in ((False, store), (True, store), (False, jpeg_store)):
+        base = open_base(root, delta_timestamps=DELTA, return_uint8=uint8)
+        ds = FrameSkipDataset(base, cache, frames=frames)
+        first = ds.__getitems__([(i, 0.2) for i in range(0, 60, 3)])
+        copies = [item[FRONT].clone() for item in first]
+        ds.__getitems__([(i, 0.2) for i in range(61, 121, 3)])  # other frames, same shapes
+        assert all(torch.equal(item[FRONT], c) for item, c in zip(first, copies))
+        buffers = ds.store._buffers._arrays
+
+        def ids(buffers=buffers):
+            return {name: id(array) for name, array in buffers.items()}
+
+        del first, copies
+        ds.__getitems__([(i, 0.2) for i in range(1, 61, 3)])
+        free = ids()
+        ds.__getitems__([(i, 0.2) for i in range(2, 62, 3)])  # nothing kept: reused
+        assert ids() == free
+        kept = ds.__getitems__([(i, 0.2) for i in range(1, 61, 3)])
+        ds.__getitems__([(i, 0.2) for i in range(2, 62, 3)])
+        assert ids() != free and kept  # the kept batch's arrays were left alone
 
 
 def test_frames_outside_the_store_are_decoded(two_cameras, tmp_path, monkeypatch):
@@ -222,7 +457,7 @@ def test_damaged_stores_do_not_load(two_cameras, store, tmp_path):
     import shutil
 
     copy = tmp_path / "copy"
-    shutil.copytree(store.path, copy)
+    shutil.copytree(store.path, copy, copy_function=shutil.copyfile)  # writable files
     array = copy / "cameras" / f"{FRONT}.npy"
     array.write_bytes(array.read_bytes()[:-100])
     with pytest.raises(StoreError, match=FRONT):
@@ -232,6 +467,33 @@ def test_damaged_stores_do_not_load(two_cameras, store, tmp_path):
         FrameStore.load(copy)
     with pytest.raises(StoreError, match="not a frame store"):
         FrameStore.load(tmp_path)
+
+
+def test_store_files_are_read_only_and_a_rewrite_after_load_is_refused(
+    two_cameras, store, tmp_path
+):
+    import shutil
+
+    root, cache = two_cameras
+    for file in (p for p in store.path.rglob("*") if p.is_file()):
+        assert file.stat().st_mode & 0o7777 == 0o444, file
+    copy = tmp_path / "copy"
+    shutil.copytree(store.path, copy, copy_function=shutil.copyfile)  # writable files
+    ds = FrameSkipDataset(open_base(root), cache, frames=copy)
+    sent = pickle.dumps(ds)  # as a DataLoader hands it to a spawned worker
+    target = max((p for p in (copy / "cameras").iterdir()), key=lambda p: p.stat().st_size)
+    name = target.relative_to(copy).as_posix()
+    time.sleep(0.05)  # past the file-system clock's tick, however coarse
+    with open(target, "r+b") as fh:  # the same file and size, other bytes
+        fh.seek(-64, os.SEEK_END)
+        tail = fh.read()
+        fh.seek(-64, os.SEEK_END)
+        fh.write(bytes(b ^ 0xFF for b in tail))
+    with pytest.raises(StoreError, match=f"changed since it was loaded: {name}: it was modified"):
+        ds[(0, 0.2)]  # before this process serves its first item
+    reopened = pickle.loads(sent)  # unpickling never fails (a worker would die)...
+    with pytest.raises(StoreError, match=f"the process that pickled it loaded it: {name}"):
+        reopened[(0, 0.2)]  # ...its first item says why
 
 
 KILLED_BUILD = textwrap.dedent(
@@ -292,9 +554,42 @@ def test_materialize_and_info_commands(two_cameras, store, tmp_path):
     assert "up to date" in again.output
     refused = CliRunner().invoke(main, [*args, "--out", str(out)])
     assert refused.exit_code != 0 and "delta_indices" in refused.output
+    jpeg = CliRunner().invoke(main, [*args, "--codec", "jpeg", "--quality", "80"])
+    assert jpeg.exit_code == 0, jpeg.output
+    assert f"{WRIST} against the decoded video: MAE" in jpeg.output and "PSNR" in jpeg.output
+    wrong = CliRunner().invoke(main, [*args, "--codec", "png", "--quality", "80"])
+    assert wrong.exit_code == 2 and "jpeg codec only" in wrong.output
     info = CliRunner().invoke(main, ["info", str(cache.path)])
     assert info.exit_code == 0, info.output
-    assert stores_of(cache) and f"{cache.path.name}.frames-r0.2: r=0.2" in info.output
+    assert stores_of(cache) and f"{cache.path.name}.frames-r0.2: r=0.2, codec raw" in info.output
+    line = next(x for x in info.output.splitlines() if "frames-r0.2-jpeg-q80" in x)
+    assert "codec jpeg quality 80" in line and "frames held" in line and "MiB on disk" in line
+
+
+def test_materialize_takes_the_dataset_by_repo_id(two_cameras, tmp_path):
+    import shutil
+    import uuid
+
+    from click.testing import CliRunner
+
+    from frameskip.cli import main
+    from frameskip.sources import lerobot_home
+
+    root, cache = two_cameras
+    repo_id = f"local/cams_{uuid.uuid4().hex[:8]}"
+    shutil.copytree(root, lerobot_home() / repo_id)
+    try:
+        args = ["materialize", str(cache.path), "--ratio", "0.2", "--camera", WRIST]
+        run = CliRunner().invoke(main, [*args, "--dataset", repo_id, "--out", str(tmp_path / "s")])
+        assert run.exit_code == 0, run.output
+        assert "built in" in run.output
+        store = json.loads((tmp_path / "s" / "manifest.json").read_text())
+        assert store["dataset_root"] == str(lerobot_home() / repo_id)
+        gone = CliRunner().invoke(main, [*args, "--dataset", "nobody/absent-here"])
+        assert gone.exit_code == 1 and gone.output.count("\n") == 1, gone.output
+        assert "LeRobot dataset nobody/absent-here is not on disk" in gone.output
+    finally:
+        shutil.rmtree(lerobot_home() / repo_id)
 
 
 RANK_BUILD = textwrap.dedent(
@@ -303,15 +598,23 @@ RANK_BUILD = textwrap.dedent(
     from frameskip import Cache
     from frameskip.framestore import build_store
 
-    report = build_store(Cache.load(sys.argv[1]), 0.2, delta_indices=[-1, 0], out=sys.argv[2])
-    line = f"rank {os.environ['RANK']} {report.rebuilt} {report.frames}"
+    import torch.distributed as dist
+
+    dist.init_process_group("gloo")  # one group for both builds (each would make its own)
+    cache = Cache.load(sys.argv[1])
+    report = build_store(cache, 0.2, delta_indices=[-1, 0], out=sys.argv[2])
+    jpeg = build_store(cache, 0.2, delta_indices=[-1, 0], out=sys.argv[2] + "-jpeg", codec="jpeg")
+    dist.destroy_process_group()
+    line = f"rank {os.environ['RANK']} {report.rebuilt} {report.frames} {jpeg.rebuilt}"
     with open(sys.argv[3] + "-" + os.environ["RANK"], "w") as fh:  # stdout lines interleave
         fh.write(line)
     """
 )
 
 
-def test_torchrun_build_shards_decoding_and_equals_one_process(two_cameras, store, tmp_path):
+def test_torchrun_build_shards_decoding_and_equals_one_process(
+    two_cameras, store, jpeg_store, tmp_path
+):
     import socket
 
     root, cache = two_cameras
@@ -340,15 +643,29 @@ def test_torchrun_build_shards_decoding_and_equals_one_process(two_cameras, stor
     run = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert run.returncode == 0, run.stderr[-3000:]
     n = store.positions.size
-    assert reported() == {f"rank 0 True {n}", f"rank 1 True {n}"}
+    assert reported() == {f"rank 0 True {n} True", f"rank 1 True {n} True"}
     sharded = FrameStore.load(out)
     assert sharded.manifest["ranks"] == 2
     assert np.array_equal(sharded.positions, store.positions)
     for key in (FRONT, WRIST):
         assert np.array_equal(sharded.camera(key), store.camera(key)), key
+    # An encoded store: one part per rank, the same frames and bytes as one process wrote,
+    # and the ranks' error statistics merged into the same figures.
+    parts = FrameStore.load(f"{out}-jpeg")
+    first = parts.manifest["parts"]
+    assert len(first) == 3 and first[0] == 0 < first[1] < first[2] == n
+    every = np.arange(n)
+    for key in (FRONT, WRIST):
+        assert np.array_equal(parts.frames(key, every), jpeg_store.frames(key, every)), key
+        joined = b"".join(
+            (parts.path / f"cameras/{key}.part-{p:05d}.bin").read_bytes() for p in (0, 1)
+        )
+        assert joined == (jpeg_store.path / f"cameras/{key}.part-00000.bin").read_bytes()
+        merged, alone = parts.manifest["errors"][key], jpeg_store.manifest["errors"][key]
+        assert merged["pixels"] == alone["pixels"] and merged["mae"] == pytest.approx(alone["mae"])
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert again.returncode == 0, again.stderr[-3000:]
-    assert reported() == {f"rank 0 False {n}", f"rank 1 False {n}"}  # kept, on every rank
+    assert reported() == {f"rank 0 False {n} False", f"rank 1 False {n} False"}  # kept
 
 
 @pytest.mark.parametrize("uint8", [False, True])

@@ -1,6 +1,8 @@
-"""Every usage line in the README's bash blocks names a real command and real options.
+"""Every usage line in the bash blocks of the README and of the documentation pages
+(``docs/**/*.md``) names a real command and real options.
 
-A usage line starts with ``frameskip`` or ``frameskip-lerobot-train`` (continuation lines are
+A usage line starts with ``frameskip`` or ``frameskip-lerobot-train``, or a path to one such
+as ``.venv/bin/frameskip`` (continuation lines are
 indented or follow a trailing backslash; ``# ...`` comments are dropped). The words after
 ``frameskip`` that name subcommands are walked down the click groups; every ``--option``
 on the line must then be accepted by that command, and a value written for a
@@ -19,6 +21,7 @@ import pytest
 from frameskip.cli import main
 
 README = Path(__file__).resolve().parents[1] / "README.md"
+DOCS = README.parent / "docs"
 PROGRAMS = ("frameskip", "frameskip-lerobot-train")
 _OPTION = re.compile(r"(?<![\w-])(--[A-Za-z][\w.-]*)(?:[= ]([^\s\[\]]+))?")
 
@@ -37,14 +40,21 @@ def usage_lines(text: str) -> list[str]:
             if current is not None:
                 lines.append(current)
                 current = None
-            if line.split(" ", 1)[0] in PROGRAMS:
-                current = line
+            first, _, rest = line.partition(" ")
+            program = first.rsplit("/", 1)[-1]  # .venv/bin/frameskip is frameskip
+            if program in PROGRAMS:
+                current = f"{program} {rest}".rstrip()
         if current is not None:
             lines.append(current)
     return lines
 
 
 LINES = usage_lines(README.read_text(encoding="utf-8"))
+DOC_LINES = [
+    (page.relative_to(DOCS).as_posix(), line)
+    for page in sorted(DOCS.rglob("*.md"))
+    for line in usage_lines(page.read_text(encoding="utf-8"))
+]
 
 
 def resolve(words: list[str]) -> tuple[click.Command, list[str]]:
@@ -93,7 +103,6 @@ def check_lerobot_train_line(line: str) -> None:
     from frameskip.training import lerobot_train
 
     ours, rest = lerobot_train.split_argv(line.split()[1:])
-    assert "cache" in ours, "the lerobot-train line must name the cache"
     probe = [f"--frameskip.{k}={v}" for k, v in ours.items()] + ["--frameskip.zz_probe=1"]
     with pytest.raises(SystemExit) as err:
         lerobot_train.main(probe)
@@ -108,10 +117,11 @@ def check_lerobot_train_line(line: str) -> None:
             assert top in fields, f"lerobot-train has no option --{top}"
 
 
-def _marked(line: str):
+def _marked(line: str, page: str | None = None):
+    values = (line,) if page is None else (page, line)
     if line.startswith("frameskip-lerobot-train"):  # imports torch and lerobot
-        return pytest.param(line, marks=pytest.mark.integration)
-    return line
+        return pytest.param(*values, marks=pytest.mark.integration)
+    return pytest.param(*values)
 
 
 def test_the_readme_has_usage_lines():
@@ -123,6 +133,19 @@ def test_the_readme_has_usage_lines():
 
 @pytest.mark.parametrize("line", [_marked(line) for line in LINES])
 def test_usage_line(line):
+    if line.startswith("frameskip-lerobot-train"):
+        check_lerobot_train_line(line)
+    else:
+        check_frameskip_line(line)
+
+
+def test_the_docs_pages_have_usage_lines():
+    pages = {page for page, _ in DOC_LINES}
+    assert {"index.md", "getting-started.md"} <= pages
+
+
+@pytest.mark.parametrize("page, line", [_marked(line, page) for page, line in DOC_LINES])
+def test_docs_usage_line(page, line):
     if line.startswith("frameskip-lerobot-train"):
         check_lerobot_train_line(line)
     else:
@@ -151,9 +174,11 @@ def test_continuation_lines_are_joined_and_comments_dropped():
         "```bash\nframeskip score DATASET [--ratios 0.1]\n"
         "                        [--force]   # rebuild\n"
         "frameskip-lerobot-train --frameskip.cache=c/ \\\n    --policy.type=act\n"
-        "make test\n```\n```python\nframeskip.score_trajectory(x)\n```\n"
+        "make test\n.venv/bin/frameskip info CACHE\n"
+        "```\n```python\nframeskip.score_trajectory(x)\n```\n"
     )
     assert usage_lines(text) == [
         "frameskip score DATASET [--ratios 0.1] [--force]",
         "frameskip-lerobot-train --frameskip.cache=c/ --policy.type=act",
+        "frameskip info CACHE",
     ]

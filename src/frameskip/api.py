@@ -82,11 +82,27 @@ CHUNK_FRAMES = 1 << 17
 """Frames per work unit of the batch path (whole trajectories; cache-friendly)."""
 
 
+THREAD_MIN_FRAMES = 1 << 21
+"""Frames each scoring thread must have before the default thread count adds it: below
+about 2 M frames per thread, handing work to a second thread cost more than it saved on
+two cores (``benchmarks/bench_core.py`` prints both)."""
+
+
 def default_threads() -> int:
+    """The CPUs this process may run on (at least 1)."""
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
         return max(1, os.cpu_count() or 1)
+
+
+def thread_count(threads: int | None, n_frames: int) -> int:
+    """Worker threads for a batch of ``n_frames`` frames: ``threads`` when given (at least
+    1), else the usable CPUs but no more than one per :data:`THREAD_MIN_FRAMES` frames, so
+    a small batch runs in the calling thread."""
+    if threads:
+        return max(1, int(threads))
+    return max(1, min(default_threads(), int(n_frames) // THREAD_MIN_FRAMES))
 
 
 def score_and_prune_batch(
@@ -113,7 +129,8 @@ def score_and_prune_batch(
         episode_indices: (E,) ids used in error messages and to seed ``random``
             (default 0..E-1).
         action_scale: per-dimension divisor; None derives it from the config over all rows.
-        threads: worker threads over chunks of whole trajectories (default: usable CPUs).
+        threads: worker threads over chunks of whole trajectories (default: the usable
+            CPUs, one per :data:`THREAD_MIN_FRAMES` frames; see :func:`thread_count`).
             Results do not depend on it.
         progress: called with the number of frames finished so far, after each chunk.
         scores_out: arrays of at least N entries, one per :class:`FrameScores` field
@@ -139,7 +156,7 @@ def score_and_prune_batch(
     if action_scale is None:
         action_scale = _action_scale(actions, cfg.importance.action_scaling)
 
-    n_threads = max(1, threads or default_threads())
+    n_threads = thread_count(threads, segments.n_frames)
     bounds = _chunk_bounds(segments, CHUNK_FRAMES, n_threads)
     out = _score_buffers(segments.n_frames, scores_out)
 

@@ -16,7 +16,7 @@ from rich.table import Table
 
 from frameskip import __version__
 from frameskip.cache import DEFAULT_RATIOS
-from frameskip.cliutils import INTS, RATIOS, FriendlyGroup
+from frameskip.cliutils import GRIPPER_DIMS, INTS, RATIOS, FriendlyGroup, MissingExtraError
 from frameskip.config import PRESETS, FrameSkipConfig, preset
 from frameskip.cues.tpi import PRIORS
 from frameskip.visual.encoders import ENCODERS
@@ -41,7 +41,15 @@ def _load_harness() -> click.Command:
     try:
         from frameskip_metaworld.cli import bench
     except ImportError as err:
-        reason = f"{err}"
+        from frameskip.extras import missing_extra
+
+        message = (
+            "`frameskip bench` needs the Meta-World harness package: run "
+            f"`{HARNESS_INSTALL}` in the FrameSkip checkout ({err})"
+        )
+        extra = missing_extra(err, "`frameskip bench`")  # the harness is there, an extra is not
+        if extra is not None:
+            message = str(extra)
 
         @click.command(
             "bench",
@@ -50,10 +58,7 @@ def _load_harness() -> click.Command:
         )
         def bench() -> None:
             """Meta-World reproduction harness (not installed)."""
-            raise click.ClickException(
-                "`frameskip bench` needs the Meta-World harness package: run "
-                f"`{HARNESS_INSTALL}` in the FrameSkip checkout ({reason})"
-            )
+            raise MissingExtraError(message)
 
     return bench
 
@@ -122,12 +127,18 @@ def demo(source, out, tasks, demos, vac_spec, seed, ratios, preset_name, config_
         _synthetic_demo(demos, seed, ratios, cfg)
         return
     from frameskip.cache import Cache
+    from frameskip.extras import missing_extra, require
 
+    # Before any recording: the HTML report at the end needs the report extra.
+    require("matplotlib", "report", f"`frameskip demo --source {source}` (its HTML report)")
+    require("jinja2", "report", f"`frameskip demo --source {source}` (its HTML report)")
     if source == "metaworld":
         try:
             from frameskip_metaworld.collect import make_metaworld_demo_dataset
         except ImportError as err:
-            raise click.ClickException(
+            if missing_extra(err, "") is not None:
+                raise  # the harness is there, one of frameskip's extras is not
+            raise MissingExtraError(
                 f"--source metaworld needs the Meta-World harness package: run "
                 f"`{HARNESS_INSTALL}` ({err}); or use --source pick-place / arrays"
             ) from None
@@ -219,14 +230,38 @@ def _synthetic_demo(n: int, seed: int, ratios: list[float], cfg) -> None:
     )
 
 
+def _resolve(dataset, root: str | None = None, revision: str | None = None, need: str = "data"):
+    """DATASET (a path or a LeRobot repo id, with --root / --revision) on disk, fetched as
+    LeRobot does when missing; prints the resolver's note (a name that is both a path and a
+    repo id)."""
+    from frameskip.sources import ResolvedDataset, resolve_dataset
+
+    if isinstance(dataset, ResolvedDataset):
+        return dataset
+    resolved = resolve_dataset(dataset, root=root, revision=revision, need=need)
+    if resolved.note:
+        console.print(f"note: {resolved.note}", soft_wrap=True, highlight=False)
+    if resolved.downloaded and resolved.origin is not None:
+        console.print(f"fetched {resolved.origin.repo_id} into {resolved.path}", soft_wrap=True)
+    return resolved
+
+
 def _open(
-    dataset: str,
+    dataset,
     action_key: str | None,
     gripper_dims: list[int] | None,
     split: str | None = None,
     episode_key: str | None = None,
+    *,
+    root: str | None = None,
+    revision: str | None = None,
+    need: str = "data",
 ):
-    from frameskip.sources import is_rlds_dir, open_source
+    from frameskip.sources import check_local_path, find_builder_dir, open_source
+
+    if isinstance(dataset, str):
+        check_local_path(dataset)  # gs://...: one line saying what is read
+    dataset = _resolve(dataset, root, revision, need)
 
     kwargs: dict = {}
     if action_key is not None:
@@ -236,7 +271,7 @@ def _open(
     rlds = {"split": split, "episode_key": episode_key}
     for name, value in rlds.items():
         if value is not None:
-            if not is_rlds_dir(dataset):
+            if find_builder_dir(dataset.path) is None:
                 flag = "--" + name.replace("_", "-")
                 raise click.BadParameter(f"{flag} applies to RLDS datasets only", param_hint=flag)
             kwargs[name] = value
@@ -247,17 +282,34 @@ source_options = [
     click.option("--action-key", default=None, help="Action column (default: the format's)."),
     click.option(
         "--gripper-dims",
-        type=INTS,
+        type=GRIPPER_DIMS,
         default=None,
-        help="Gripper action dims, e.g. '6' or '-1' (default: from the dataset's feature names; "
-        "RLDS: the last dim).",
+        help="Gripper action dims, e.g. '6' or '-1', or 'none' (default: from the dataset's "
+        "feature names; RLDS: the action keys named *gripper*, else the last dim of one key).",
     ),
     click.option("--split", default=None, help="RLDS: the split to read (default train)."),
     click.option(
         "--episode-key",
         default=None,
-        help="RLDS: an integer episode-metadata key giving episode ids, e.g. "
-        "episode_metadata/episode_id (default: the record's position in the split).",
+        help="RLDS: the field(s) that identify an episode, comma-separated, e.g. "
+        "episode_metadata/file_path (what dlimp / Octo keep) or episode_metadata/episode_id "
+        "(default: the TFDS id, shard + record).",
+    ),
+]
+
+
+repo_options = [
+    click.option(
+        "--root",
+        type=click.Path(file_okay=False),
+        default=None,
+        help="LeRobot: the folder of the DATASET repo id (default: $HF_LEROBOT_HOME/REPO_ID).",
+    ),
+    click.option(
+        "--revision",
+        default=None,
+        help="LeRobot: the Hub revision of the DATASET repo id when it is fetched (default: "
+        "LeRobot's codebase version tag).",
     ),
 ]
 
@@ -272,7 +324,7 @@ def _with(options):
 
 
 @main.command()
-@click.argument("dataset", type=click.Path(exists=True))
+@click.argument("dataset")
 @ratios_option
 @preset_option
 @config_option
@@ -285,7 +337,12 @@ def _with(options):
 @click.option("--annotations", "annotations_file", type=click.Path(exists=True, dir_okay=False))
 @click.option("--out", type=click.Path(file_okay=False), help="Cache directory.")
 @click.option("--force", is_flag=True, help="Rebuild even if a matching cache exists.")
-@click.option("--threads", type=int, default=None, help="Scoring threads (default: all CPUs).")
+@click.option(
+    "--threads",
+    type=int,
+    default=None,
+    help="Scoring threads (default: the usable CPUs, one per 2 M frames scored at a time).",
+)
 @click.option(
     "--vac",
     "vac_spec",
@@ -305,6 +362,7 @@ def _with(options):
     "--strict", is_flag=True, help="Fail on the first episode whose frames cannot be read."
 )
 @_with(source_options)
+@_with(repo_options)
 def score(
     dataset,
     ratios,
@@ -325,12 +383,16 @@ def score(
     gripper_dims,
     split,
     episode_key,
+    root,
+    revision,
 ):
     """Score DATASET and cache its retained frames for every ratio.
 
-    DATASET is a LeRobot v3.0 / v2.1 root, a robomimic / LIBERO HDF5 file or an RLDS
-    dataset (a TFDS builder directory: dataset_info.json, features.json, tfrecords). Under
-    `torchrun --nproc-per-node N` the episodes are scored across the ranks.
+    DATASET is a LeRobot repo id (found under $HF_LEROBOT_HOME or --root, fetched from the
+    Hub as LeRobot does when missing) or a path: a LeRobot v3.0 / v2.1 root, a robomimic /
+    LIBERO HDF5 file or an RLDS dataset (a TFDS builder directory: dataset_info.json,
+    features.json, tfrecords). Under `torchrun --nproc-per-node N` the episodes are scored
+    across the ranks.
     """
     from frameskip.annotations import load_annotations
     from frameskip.cache import Cache
@@ -338,7 +400,17 @@ def score(
 
     cfg = _load_config(preset_name, config_file, tpi)
     annotations = load_annotations(annotations_file) if annotations_file else None
-    source = _open(dataset, action_key, gripper_dims, split, episode_key)
+    frames = vac_spec not in ("off", "none") and not vac_spec.startswith("column:")
+    source = _open(
+        dataset,
+        action_key,
+        gripper_dims,
+        split,
+        episode_key,
+        root=root,
+        revision=revision,
+        need="videos" if frames else "data",
+    )
     start = time.perf_counter()
     with world() as group:
         is_main = group is None or group.rank == 0
@@ -391,9 +463,10 @@ def score(
 
 def _print_summary(cache, elapsed: float | None = None) -> None:
     m = cache.manifest
+    named = m["dataset"].get("repo_id")  # a LeRobot repo id: that, and where it was read
+    label = f"{named} ({m['dataset']['name']})" if named else m["dataset"]["name"]
     table = Table(
-        title=f"{m['dataset']['name']}: {m['dataset']['episodes']} episodes, "
-        f"{m['dataset']['frames']:,} frames"
+        title=f"{label}: {m['dataset']['episodes']} episodes, {m['dataset']['frames']:,} frames"
     )
     for col in ("ratio", "kept frames", "achieved (frames)", "per episode mean", "min", "max"):
         table.add_column(col, justify="right")
@@ -415,29 +488,113 @@ def _print_summary(cache, elapsed: float | None = None) -> None:
         f"dataset {m['dataset']['fingerprint'][:12]}  "
         f"VAC: {vac}  TPI: {m['tpi_prior']['kind']}"
     )
+    console.print(_gripper_line(m), soft_wrap=True, highlight=False)
+    identity = m["dataset"].get("episode_key")
+    if identity is not None:
+        console.print(
+            f"split {m['dataset'].get('split')}  episodes identified by {identity['key']}",
+            soft_wrap=True,
+            highlight=False,
+        )
     console.print(
         f"failures: {len(failures)}"
         + "".join(f"\n  episode {f['episode']}: {f['reason']}" for f in failures[:20])
     )
     if elapsed is not None:
         t = m.get("timings", {})
-        console.print(
-            f"time: {elapsed:.2f} s (read {t.get('read_s', 0):.2f} s, "
-            f"score {t.get('score_s', 0):.2f} s)"
-        )
+        if cache.timings is None:  # an existing cache: its build's times are not this run's
+            console.print(
+                f"time: {elapsed:.2f} s (the cache was reused; its build read "
+                f"{t.get('read_s', 0):.2f} s and scored {t.get('score_s', 0):.2f} s)"
+            )
+        else:
+            console.print(
+                f"time: {elapsed:.2f} s (read {cache.timings.read:.2f} s, "
+                f"score {cache.timings.score:.2f} s)"
+            )
+
+
+def _gripper_line(manifest: dict) -> str:
+    """``gripper dims: 6 (gripper_closedness_action)`` or ``gripper: none``."""
+    dims = manifest.get("gripper_dims")
+    if not dims:
+        return "gripper: none (no gripper cue; name the dims with --gripper-dims)"
+    names = manifest["dataset"].get("action_names") or []
+    labels = [f"{d} ({names[d]})" if d < len(names) else str(d) for d in dims]
+    return f"gripper dims: {', '.join(labels)}"
 
 
 @main.command()
-@click.argument("cache_dir", type=click.Path(exists=True, file_okay=False))
-def info(cache_dir):
-    """Describe a cache: dataset, config, ratios, achieved ratios, failures."""
+@click.argument("target", metavar="CACHE|DATASET")
+@_with(repo_options)
+def info(target, root, revision):
+    """Describe a cache (dataset, config, ratios, achieved ratios, failures) or a dataset (a
+    path or a LeRobot repo id: episodes, frames, actions, cameras, and the caches scored for
+    it at the default location)."""
     from frameskip.cache import Cache
+    from frameskip.cache.format import MANIFEST, POINTER
     from frameskip.framestore import describe, stores_of
+    from frameskip.sources import SourceError
+    from frameskip.sources.hub import is_repo_id
 
-    cache = Cache.load(cache_dir)
-    _print_summary(cache)
-    for store in stores_of(cache):
-        console.print(f"frame store {describe(store)}")
+    path = Path(target)
+    if root is None and revision is None and any((path / f).exists() for f in (POINTER, MANIFEST)):
+        cache = Cache.load(path)
+        _print_summary(cache)
+        for store in stores_of(cache):
+            console.print(f"frame store {describe(store)}", soft_wrap=True)
+        return
+    try:
+        source = _open(target, None, None, root=root, revision=revision, need="meta")
+    except SourceError as err:
+        if path.is_dir():
+            raise click.ClickException(
+                f"{target} is neither a FrameSkip cache (it has no {POINTER}) nor a dataset: {err}"
+            ) from None
+        if not path.exists() and not is_repo_id(target):  # a mistyped path: a usage error
+            raise click.BadParameter(str(err), param_hint="CACHE|DATASET") from None
+        raise
+    _describe_dataset(source)
+
+
+def _describe_dataset(source) -> None:
+    """What `frameskip info DATASET` prints: the dataset, then its default-location caches."""
+    from frameskip.cache import Cache, CacheError
+    from frameskip.cache.build import default_cache_path
+
+    origin = source.origin
+    named = f"{origin.repo_id} " if origin is not None else ""
+    console.print(f"dataset {named}({source.format}) at {source.root}", soft_wrap=True)
+    if origin is not None and origin.revision:
+        console.print(f"revision {origin.revision}")
+    dims = source.gripper_dims
+    console.print(
+        f"{source.num_episodes:,} episodes, {source.num_frames:,} frames"
+        + (f", {source.fps:g} fps" if source.fps else "")
+        + f"; action {source.action_key!r} ({getattr(source, 'action_dim', '?')}-D), gripper "
+        + (f"dims {', '.join(map(str, dims))}" if dims else "dims not declared")
+        + f"; cameras: {', '.join(source.camera_keys) or 'none'}",
+        soft_wrap=True,
+    )
+    where = default_cache_path(source, preset("full")).parent
+    found = sorted(p for p in where.glob("*") if (p / "CURRENT").is_file())
+    if not found:
+        console.print(f"no cache at the default location {where} yet (`frameskip score`)")
+        return
+    console.print(f"caches at the default location {where}:", soft_wrap=True)
+    for path in found:
+        try:
+            m = Cache.load(path, verify="headers").manifest
+        except CacheError as err:
+            console.print(f"  {path.name}: unreadable ({err})", soft_wrap=True)
+            continue
+        ratios = ",".join(f"{r:g}" for r in m["ratios"])
+        console.print(
+            f"  {path.name}: preset {m['config']['preset']}, {m['dataset']['episodes']:,} "
+            f"episodes, ratios {ratios}, VAC {m['vac'].get('label') or 'off'}, "
+            f"built {m['created']}",
+            soft_wrap=True,
+        )
 
 
 @main.command()
@@ -452,22 +609,61 @@ def info(cache_dir):
     show_default=True,
     help="Frame offsets the cameras' delta_timestamps reach, e.g. '-1,0'.",
 )
-@click.option("--dataset", type=click.Path(exists=True, file_okay=False), help="Dataset root.")
-@click.option("--out", type=click.Path(file_okay=False), help="Default: <cache>.frames-r<ratio>.")
+@click.option(
+    "--dataset",
+    default=None,
+    help="Dataset root or LeRobot repo id (default: the one the cache records).",
+)
+@_with(repo_options)
+@click.option(
+    "--codec",
+    type=click.Choice(["raw", "jpeg", "png"]),
+    default="raw",
+    show_default=True,
+    help="raw: uint8 arrays; png: exact, smaller; jpeg: lossy, smallest (see --quality).",
+)
+@click.option(
+    "--quality",
+    type=click.IntRange(1, 100),
+    default=None,
+    help="JPEG quality, 1-100 (default 90; jpeg only).",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False),
+    help="Default: <cache>.frames-r<ratio> (raw), <cache>.frames-r<ratio>-<codec> otherwise.",
+)
 @click.option("--force", is_flag=True, help="Rebuild / replace an existing store.")
-def materialize(cache_dir, ratio, cameras, size, delta_indices, dataset, out, force):
+def materialize(
+    cache_dir,
+    ratio,
+    cameras,
+    size,
+    delta_indices,
+    dataset,
+    root,
+    revision,
+    codec,
+    quality,
+    out,
+    force,
+):
     """Decode once the frames pruned batches can load into a memory-mapped frame store."""
     from frameskip.cache import Cache
-    from frameskip.framestore import build_store, describe, open_lerobot
+    from frameskip.framestore import Codec, CodecError, build_store, describe, open_lerobot
+    from frameskip.framestore.build import lerobot_dataset
+    from frameskip.framestore.codec import describe_error
 
+    try:
+        frame_codec = Codec.of(codec, quality)
+    except CodecError as err:
+        raise click.UsageError(str(err)) from None
     cache = Cache.load(cache_dir)
+    if dataset is None and (root is not None or revision is not None):
+        raise click.UsageError("--root and --revision name the folder of a --dataset repo id")
+    resolved = None if dataset is None else _resolve(dataset, root, revision, "videos")
     with _quiet_native_output():
-        if dataset is not None:
-            from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-            base = LeRobotDataset(f"frameskip/{Path(dataset).name}", root=dataset)
-        else:
-            base = open_lerobot(cache)
+        base = open_lerobot(cache) if resolved is None else lerobot_dataset(resolved)
         report = build_store(
             cache,
             ratio,
@@ -475,6 +671,7 @@ def materialize(cache_dir, ratio, cameras, size, delta_indices, dataset, out, fo
             cameras=cameras or None,
             delta_indices=delta_indices,
             size=size,
+            codec=frame_codec,
             out=out,
             force=force,
         )
@@ -487,12 +684,14 @@ def materialize(cache_dir, ratio, cameras, size, delta_indices, dataset, out, fo
         }
     )
     state = f"built in {report.seconds:.1f} s" if report.rebuilt else "up to date (kept)"
-    console.print(f"frame store {describe(report.path)}")
+    console.print(f"frame store {describe(report.path)}", soft_wrap=True)
     console.print(
         f"{state}: {report.bytes / 2**20:,.1f} MiB = {report.bytes / max(videos, 1):.1f}x the "
         f"videos ({videos / 2**20:,.1f} MiB), {report.bytes / max(report.full_bytes, 1):.0%} of "
         f"all frames decoded ({report.full_bytes / 2**20:,.1f} MiB)"
     )
+    for key, error in report.errors.items():  # png: verified exact; jpeg: the loss
+        console.print(f"{key} against the decoded video: {describe_error(error)}")
 
 
 @main.command()
@@ -524,18 +723,25 @@ def verify(cache_dir, level):
 
 
 @main.command()
-@click.argument("dataset", type=click.Path(exists=True))
+@click.argument("dataset")
 @click.option("--fraction", default=0.05, show_default=True, help="Share of episodes to annotate.")
 @click.option("--seed", default=0, show_default=True)
 @click.option("--out", required=True, type=click.Path(dir_okay=False), help="YAML or JSON file.")
 @_with(source_options)
-def annotate(dataset, fraction, seed, out, action_key, gripper_dims, split, episode_key):
-    """Propose stage-centre annotations (grasp, release) from gripper transitions."""
+@_with(repo_options)
+def annotate(
+    dataset, fraction, seed, out, action_key, gripper_dims, split, episode_key, root, revision
+):
+    """Propose stage-centre annotations (grasp, release) from gripper transitions.
+
+    DATASET: as for `frameskip score` (a path or a LeRobot repo id)."""
     from frameskip.annotations import propose_from_gripper
 
     if not 0 < fraction <= 1:
         raise click.BadParameter(f"--fraction must be in (0, 1], got {fraction}")
-    source = _open(dataset, action_key, gripper_dims, split, episode_key)
+    source = _open(
+        dataset, action_key, gripper_dims, split, episode_key, root=root, revision=revision
+    )
     if source.gripper_dims is None:
         raise click.ClickException(
             f"{source.name}: no gripper dimension is declared in the dataset's action names; "

@@ -6,6 +6,8 @@ errors into one-line command-line errors (never a traceback, never ``Aborted!``)
 - :data:`INTS`: a click type for integer lists (``6`` or ``-1,13``), e.g. gripper dims.
 - :func:`friendly_errors`: a context manager; :class:`FriendlyGroup` (a click group whose
   subcommands run inside it) and :func:`friendly` (a decorator for a single command).
+  An optional dependency that is missing becomes :class:`MissingExtraError`: one line
+  naming what needs it and the ``pip install 'frameskip[EXTRA]'``, exit status 2.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Any, TypeVar
 
 import click
 
+from frameskip.extras import missing_extra
 from frameskip.validation import check_ratio
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -59,8 +62,27 @@ class RatioList(_NumberList):
             self.fail(str(err), param, ctx)
 
 
+class GripperDims(_NumberList):
+    """Gripper action dims (integers, negative from the end), or ``none``: an empty list,
+    which scores without a gripper."""
+
+    def __init__(self) -> None:
+        super().__init__("integers", int, "'6', '-1,13' or 'none'")
+
+    def parse(self, value: Any) -> list:
+        if isinstance(value, str) and value.strip().lower() == "none":
+            return []
+        return super().parse(value)
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None):
+        if isinstance(value, str) and value.strip().lower() == "none":
+            return []
+        return super().convert(value, param, ctx)
+
+
 RATIOS = RatioList()
 INTS = _NumberList("integers", int, "'6' or '-1,13'")
+GRIPPER_DIMS = GripperDims()
 
 
 def error_message(err: BaseException) -> str:
@@ -76,11 +98,34 @@ def error_message(err: BaseException) -> str:
 USER_ERRORS: tuple[type[BaseException], ...] = (ValueError, KeyError, OSError, EOFError)
 
 
-@contextlib.contextmanager
-def friendly_errors(hint_for_import: str | None = None) -> Iterator[None]:
-    """Turn the library's input errors into ``click.ClickException`` (exit code 1, one line).
+class MissingExtraError(click.ClickException):
+    """The command needs an optional dependency this installation lacks: one line (what
+    needs it, the ``pip install`` that brings it), exit status 2 like a usage error."""
 
-    ``hint_for_import``: appended to an ``ImportError`` (e.g. which extra to install).
+    exit_code = 2
+
+
+def command_name(ctx: click.Context | None = None) -> str:
+    """The running command as typed, e.g. ```frameskip score``` (quoted with backticks)."""
+    ctx = ctx or click.get_current_context(silent=True)
+    if ctx is None:
+        return "this command"
+    path = ctx.command_path
+    if isinstance(ctx.command, click.Group) and ctx.invoked_subcommand:
+        path = f"{path} {ctx.invoked_subcommand}"
+    return f"`{path}`"
+
+
+@contextlib.contextmanager
+def friendly_errors(
+    hint_for_import: str | None = None, ctx: click.Context | None = None
+) -> Iterator[None]:
+    """Turn the library's input errors into ``click.ClickException`` (exit code 1, one line)
+    and a missing optional dependency into :class:`MissingExtraError` (exit code 2, one line).
+
+    ``hint_for_import``: appended to any other ``ImportError`` (else it propagates: a broken
+    installation, not a missing extra). ``ctx``: the context that names the command in a
+    missing-extra message (default: the current one).
     """
     try:
         yield
@@ -89,6 +134,9 @@ def friendly_errors(hint_for_import: str | None = None) -> Iterator[None]:
     except USER_ERRORS as err:
         raise click.ClickException(error_message(err)) from None
     except ImportError as err:
+        missing = missing_extra(err, command_name(ctx))
+        if missing is not None:
+            raise MissingExtraError(str(missing)) from None
         if hint_for_import is None:
             raise
         raise click.ClickException(f"{err} ({hint_for_import})") from None
@@ -98,7 +146,7 @@ class FriendlyGroup(click.Group):
     """A group whose subcommands report input errors in one line (see :func:`friendly_errors`)."""
 
     def invoke(self, ctx: click.Context) -> Any:
-        with friendly_errors():
+        with friendly_errors(ctx=ctx):
             return super().invoke(ctx)
 
 

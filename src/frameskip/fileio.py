@@ -13,6 +13,7 @@ import contextlib
 import json
 import os
 import shutil
+import stat
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -72,6 +73,25 @@ def save_npy(path: str | Path, array: np.ndarray) -> None:
         np.save(fh, np.ascontiguousarray(array), allow_pickle=False)
         fh.flush()
         os.fsync(fh.fileno())
+
+
+READ_ONLY = 0o444
+
+
+def make_read_only(folder: str | Path) -> None:
+    """Drop every write permission of the regular files under ``folder`` (mode 0o444).
+
+    For a finished artefact that is never written again: a tool that opens one of its
+    files for writing is refused (except a superuser's). Files already read-only are left
+    alone, so a file shared by a hard link keeps its status-change time. Folders stay
+    writable: the artefact can still be deleted.
+    """
+    for root, _dirs, names in os.walk(folder):
+        for name in names:
+            path = os.path.join(root, name)
+            st = os.lstat(path)
+            if stat.S_ISREG(st.st_mode) and st.st_mode & 0o7777 != READ_ONLY:
+                os.chmod(path, READ_ONLY)
 
 
 @contextlib.contextmanager
@@ -138,6 +158,7 @@ __all__ = [
     "atomic_directory",
     "fsync_dir",
     "locked",
+    "make_read_only",
     "remove_temporaries",
     "save_npy",
     "temporary_sibling",

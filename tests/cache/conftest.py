@@ -34,7 +34,8 @@ def built_cache(tmp_path_factory) -> Path:
 
 @pytest.fixture
 def cache_copy(built_cache, tmp_path):
-    """A private copy of :func:`built_cache` (and its generation folder)."""
+    """A private copy of :func:`built_cache` (and its generation folder), its files
+    writable (a build leaves them read-only) so that tests can damage them."""
     dst = tmp_path / "c"
-    shutil.copytree(built_cache, dst, symlinks=True)
+    shutil.copytree(built_cache, dst, symlinks=True, copy_function=shutil.copyfile)
     return dst

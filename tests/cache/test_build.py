@@ -72,6 +72,29 @@ def test_manifest_contents(memory_source, tmp_path):
         np.load(npy, allow_pickle=False)  # no object arrays anywhere
 
 
+def assert_read_only(cache: Cache) -> None:
+    files = sorted(p for p in cache.generation_path.rglob("*") if p.is_file())
+    assert len(files) == len(cache.manifest["files"]) + 1  # the arrays and the manifest
+    for file in files:
+        assert file.stat().st_mode & 0o7777 == 0o444, file
+        if os.geteuid() != 0:  # a superuser writes anyway
+            with pytest.raises(PermissionError):
+                open(file, "r+b")
+
+
+@pytest.mark.parametrize("scaling", ["none", "std"])  # the streaming and whole-table builds
+def test_the_files_of_a_generation_are_read_only(memory_source, tmp_path, scaling):
+    from frameskip.config import ImportanceConfig
+
+    config = frameskip.FrameSkipConfig(importance=ImportanceConfig(action_scaling=scaling))
+    cache = Cache.build(memory_source, ratios=[0.2], out=tmp_path / "c", config=config)
+    assert_read_only(cache)
+    added = cache.with_ratios([0.3], persist=True)  # hard links plus new arrays
+    assert_read_only(added)
+    assert (tmp_path / "c" / "CURRENT").stat().st_mode & 0o200  # replaced by a rename
+    assert Cache.load(tmp_path / "c", ratios=[0.3]).build_id == added.build_id
+
+
 def test_load_is_memory_mapped(memory_source, tmp_path):
     Cache.build(memory_source, out=tmp_path / "c")
     cache = Cache.load(tmp_path / "c")
@@ -191,6 +214,27 @@ def test_default_location_leaves_the_dataset_untouched(
     )
 
 
+def test_default_location_is_one_per_episode_selection_and_names_hub_snapshots(
+    lerobot_v30, pick_place, tmp_path, monkeypatch
+):
+    from frameskip.testing import write_lerobot_v30_dataset
+
+    monkeypatch.setenv("FRAMESKIP_CACHE_DIR", str(tmp_path / "user-cache"))
+    cfg = frameskip.FrameSkipConfig()
+    whole = default_cache_path(open_source(lerobot_v30), cfg)
+    part = default_cache_path(open_source(lerobot_v30, episodes=[1, 3]), cfg)
+    other = default_cache_path(open_source(lerobot_v30, episodes=[1, 4]), cfg)
+    assert part.parent == whole.parent and part.name.startswith(whole.name + "-episodes-")
+    assert len({whole, part, other}) == 3
+    cache = Cache.build(open_source(lerobot_v30, episodes=[1, 3]), ratios=[0.2])
+    assert cache.path == part and cache.episodes.tolist() == [1, 3]
+    assert cache.manifest["dataset"]["subset"] is True
+    snapshot = tmp_path / "hub" / "datasets--lerobot--pusht" / "snapshots" / ("ab12cd34" * 5)
+    write_lerobot_v30_dataset(snapshot, pick_place[:2])
+    label = default_cache_path(open_source(snapshot), cfg).parent.name
+    assert label.startswith("lerobot--pusht@ab12cd34-")
+
+
 def test_gmm_tpi_from_annotations_is_stored(memory_source, tmp_path):
     lengths = {e.episode_index: e.length for e in memory_source.episodes()}
     ann = make_annotations(
@@ -229,6 +273,7 @@ def test_empty_dataset_and_corrupt_or_missing_cache(tmp_path, memory_source):
     with pytest.raises(CacheError, match="not a complete FrameSkip cache: CURRENT is missing"):
         Cache.load(tmp_path / "half")
     cache = Cache.build(memory_source, out=tmp_path / "c")
+    os.chmod(cache.generation_path / "scores" / "combined.npy", 0o644)  # written read-only
     (cache.generation_path / "scores" / "combined.npy").write_bytes(b"garbage")
     with pytest.raises(CacheError, match=r"corrupt: gen-\w+/scores/combined.npy has 7 bytes"):
         Cache.load(tmp_path / "c")
@@ -293,6 +338,7 @@ def test_a_cache_that_fails_verification_is_rebuilt_not_reused(memory_source, tm
     expect = first.retained(104, 0.2).tolist()
     file = tmp_path / "c" / read_pointer(tmp_path / "c") / "ratios" / "r0.2" / "frames.npy"
     frames = np.load(file)
+    os.chmod(file, 0o644)  # written read-only
     np.save(file, np.roll(frames, 1))  # same size and dtype: only verification can tell
     again = Cache.build(memory_source, ratios=RATIOS, out=tmp_path / "c")
     assert again.build_id != first.build_id  # rebuilt, not reused

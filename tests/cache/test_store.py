@@ -167,9 +167,93 @@ def test_pickled_cache_refuses_a_rebuilt_directory(memory_source, tmp_path):
     cache = Cache.build(memory_source, out=tmp_path / "c")
     blob = pickle.dumps(cache)
     assert pickle.loads(blob).build_id == cache.build_id
+    before = results(cache)
     Cache.build(memory_source, out=tmp_path / "c", force=True)
+    refused = pickle.loads(blob)  # unpickling itself never fails (a worker would die)...
+    assert "refused" in repr(refused)
+    for use in (refused.check_unchanged, lambda: refused.retained(100, 0.2), results):
+        with pytest.raises(CacheError, match="rebuilt since this object was pickled"):
+            use() if use is not results else use(refused)  # ...every use says why
+    assert pickle.loads(pickle.dumps(refused)).__getstate__() == refused.__getstate__()
+    cache.check_unchanged()  # the loaded one keeps serving the build it verified
+    assert same_results(results(cache), before)
+
+
+# -- the files stay the files that were verified ---------------------------------------------
+
+
+def next_tick() -> None:
+    """Let the file-system clock move on: timestamps may be as coarse as a kernel tick."""
+    time.sleep(0.05)
+
+
+def rewrite_in_place(file, transform) -> None:
+    """What a foreign tool does: the same file (inode), the same size, other values."""
+    values = np.load(file)
+    header = file.stat().st_size - values.nbytes
+    os.chmod(file, 0o644)  # the build left it read-only
+    with open(file, "r+b") as fh:
+        fh.seek(header)
+        fh.write(np.ascontiguousarray(transform(values)).tobytes())
+
+
+def test_an_in_place_rewrite_after_load_is_refused_naming_the_file(cache_copy):
+    cache = Cache.load(cache_copy)
+    sent = pickle.dumps(cache)  # as a DataLoader hands it to a spawned worker
+    file = array_file(cache_copy, "ratios/r0.2/frames")
+    inode = file.stat().st_ino
+    next_tick()
+    rewrite_in_place(file, lambda v: v[::-1])
+    assert file.stat().st_ino == inode
+    assert not np.all(np.diff(np.asarray(cache.retained_global(0.2)[0])) > 0)  # the map moved
+    name = f"{cache.generation}/ratios/r0.2/frames.npy"
+    with pytest.raises(CacheError, match=f"changed since it was verified: {name}: it was modified"):
+        cache.check_unchanged()
+    with pytest.raises(CacheError, match=f"{name}: it was modified"):
+        cache.verify("headers")
+    reopened = pickle.loads(sent)
+    with pytest.raises(CacheError, match=f"verified by the process that pickled it: {name}"):
+        reopened.remap_global(0, 0.2)
+
+
+def test_a_rewrite_with_its_modification_time_set_back_is_refused(cache_copy):
+    cache = Cache.load(cache_copy)
+    file = array_file(cache_copy, "scores/avi")
+    st = file.stat()
+    next_tick()
+    rewrite_in_place(file, lambda v: v[::-1])  # finite, in range: only checksums can tell
+    os.utime(file, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert file.stat().st_size == st.st_size and file.stat().st_mtime_ns == st.st_mtime_ns
+    with pytest.raises(CacheError, match=r"scores/avi.npy: its status changed .*xxh3-128 is now"):
+        cache.check_unchanged()
+
+
+def test_a_change_of_permissions_alone_is_accepted_after_its_checksum(cache_copy):
+    cache = Cache.load(cache_copy)
+    before = results(cache)
+    file = array_file(cache_copy, "scores/combined")
+    next_tick()
+    os.chmod(file, 0o600)  # the change time moves, the link count does not
+    cache.check_unchanged()  # the checksum still matches
+    assert cache._files.changed() == []  # and the new identity is recorded
+    reopened = pickle.loads(pickle.dumps(cache))
+    reopened.check_unchanged()
+    assert same_results(results(reopened), before)
+
+
+def test_adding_a_ratio_leaves_a_loaded_cache_serving_what_it_verified(memory_source, tmp_path):
+    """A ratio addition hard-links the arrays into a new generation and deletes the old
+    one: the old files' change times move, their bytes do not."""
+    cache = Cache.build(memory_source, ratios=[0.2], out=tmp_path / "c")
+    before, sent = results(cache), pickle.dumps(cache)
+    next_tick()
+    Cache.load(tmp_path / "c").with_ratios([0.3], persist=True)
+    cache.check_unchanged()
+    assert same_results(results(cache), before)
     with pytest.raises(CacheError, match="rebuilt since this object was pickled"):
-        pickle.loads(blob)
+        pickle.loads(sent).check_unchanged()
+    added = Cache.load(tmp_path / "c", ratios=[0.3])
+    pickle.loads(pickle.dumps(added)).check_unchanged()
 
 
 LOADER = """
@@ -260,7 +344,7 @@ def original(built_cache):
 
 def _fresh_copy(built_cache, tmp_path_factory):
     dst = tmp_path_factory.mktemp("fuzz") / "c"
-    shutil.copytree(built_cache, dst)
+    shutil.copytree(built_cache, dst, copy_function=shutil.copyfile)  # writable files
     return dst
 
 

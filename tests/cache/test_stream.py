@@ -40,6 +40,29 @@ def test_streaming_in_small_chunks_is_byte_identical_to_one_pass(lerobot_v30, tm
     assert chunked.fingerprint == open_source(lerobot_v30).fingerprint()
 
 
+@pytest.mark.parametrize("episodes_per_file", [3, None])
+def test_streaming_from_tiny_record_batches_is_byte_identical_to_one_pass(
+    pick_place, tmp_path, episodes_per_file
+):
+    """Row groups of 37 rows, record batches of 7 and chunks of about 150 frames: episodes
+    are split across row groups, batches and reads, and every array is the same."""
+    import pyarrow.parquet as pq
+
+    root = write_lerobot_v30_dataset(
+        tmp_path / "ds", pick_place, episodes_per_file=episodes_per_file
+    )
+    for path in (root / "data").glob("*/*.parquet"):
+        pq.write_table(pq.read_table(path), path, row_group_size=37)
+    ratios = [0.1, 0.2, 0.5]
+    whole = in_memory_build(open_source(root), tmp_path / "whole", ratios)
+    source = open_source(root)
+    source.read_batch_rows = 7
+    chunked = Cache.build(source, ratios=ratios, out=tmp_path / "s", chunk_frames=150)
+    assert chunked.manifest["files"] == whole.manifest["files"]  # sizes and checksums
+    assert chunked.manifest["dataset"] == whole.manifest["dataset"]
+    assert chunked.manifest["achieved"] == whole.manifest["achieved"]
+
+
 def test_a_bad_episode_in_a_later_chunk_is_named_and_nothing_is_written(tmp_path):
     arrays = [np.random.default_rng(i).normal(size=(30, 3)) for i in range(8)]
     arrays[6][11, 2] = np.inf
@@ -58,14 +81,18 @@ def peak_traced_bytes(root, out, chunk_frames):
         tracemalloc.stop()
 
 
-def test_peak_memory_follows_the_chunk_not_the_dataset(tmp_path):
+@pytest.mark.parametrize("episodes_per_file", [50, None], ids=["files", "one-file"])
+def test_peak_memory_follows_the_chunk_not_the_dataset(tmp_path, episodes_per_file):
     """Four times the frames, the same chunk: the peak of numpy/Python allocations stays
-    flat (an in-memory build grows with the dataset)."""
+    flat (an in-memory build grows with the dataset), also when one data file holds every
+    episode."""
     peaks = {}
     for n in (100, 400):
         data = make_set(n, min_len=200, max_len=400, seed=n)
         root = write_lerobot_v30_dataset(
-            tmp_path / f"ds{n}", [data.trajectory(i) for i in range(n)], episodes_per_file=50
+            tmp_path / f"ds{n}",
+            [data.trajectory(i) for i in range(n)],
+            episodes_per_file=episodes_per_file,
         )
         peaks[n] = peak_traced_bytes(root, tmp_path / f"c{n}", chunk_frames=10_000)
     whole = peak_traced_bytes(root, tmp_path / "whole", chunk_frames=10**9)

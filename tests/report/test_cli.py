@@ -91,3 +91,48 @@ def test_inspect_warns_when_the_dataset_changed_since_the_build(
     changed = run(inspect_command, [cache.path, "-e", 0, "--dataset", path, "--out", out])
     assert changed.exit_code == 0, changed.output
     assert "warning: the dataset" in changed.output and "action values differ" in changed.output
+
+
+def test_inspect_and_report_find_a_repo_id_dataset_again_from_the_cache_alone(
+    lerobot_v30_real, tmp_path
+):
+    """A cache scored from a repo id names its dataset by that id: copied to a machine whose
+    HF_LEROBOT_HOME is elsewhere (the recorded root is gone), it finds the dataset there."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    from frameskip import Cache
+    from frameskip.sources import DatasetOrigin, open_source
+
+    repo_id = "local/moved"
+    first, second = tmp_path / "home-a", tmp_path / "home-b"
+    shutil.copytree(lerobot_v30_real, first / repo_id)
+    source = open_source(first / repo_id)
+    source.origin = DatasetOrigin(repo_id)  # as `frameskip score local/moved` records it
+    cache = Cache.build(source, ratios=[0.2], out=tmp_path / "cache")
+    (second / "local").mkdir(parents=True)
+    shutil.move(first / repo_id, second / repo_id)
+
+    def frameskip(*args, home):
+        env = {**os.environ, "HF_LEROBOT_HOME": str(home), "OMP_NUM_THREADS": "1"}
+        cmd = [sys.executable, "-m", "frameskip", *map(str, args)]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+
+    fig = tmp_path / "ep1.png"
+    found = frameskip("inspect", cache.path, "-e", 1, "--dpi", 40, "--out", fig, home=second)
+    assert found.returncode == 0, found.stderr
+    assert "without thumbnails" not in found.stdout and fig.is_file()
+    site = tmp_path / "site"
+    report = frameskip(
+        "report", cache.path, "--out", site, "--episodes", 1, "--dpi", 40, home=second
+    )
+    assert report.returncode == 0, report.stderr
+    index = (site / "index.html").read_text()
+    assert "Tasks unknown" not in index and "not available" not in index
+    # Nowhere to be found (and offline): drawn without the dataset, saying why.
+    lost = frameskip("inspect", cache.path, "-e", 1, "--dpi", 40, "--out", fig, home=first)
+    assert lost.returncode == 0, lost.stderr
+    assert "without thumbnails" in lost.stdout
+    assert f"LeRobot dataset {repo_id} is not on disk at {first / repo_id}" in lost.stderr

@@ -1,8 +1,11 @@
 import json
+import os
 import re
 import shutil
+import signal
 import subprocess
 import tempfile
+import time
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -113,7 +116,7 @@ def test_without_the_dataset_tasks_are_unknown_and_failures_are_listed(memory_ca
     from frameskip import Cache
 
     copy = tmp_path / "cache"
-    shutil.copytree(memory_cache.path, copy)
+    shutil.copytree(memory_cache.path, copy, copy_function=shutil.copyfile)  # writable
     file = copy / memory_cache.generation / "manifest.json"
     manifest = json.loads(file.read_text())
     manifest["failures"] = [
@@ -156,26 +159,93 @@ def chromium():
     return path
 
 
-def screenshot(chromium: str, page: Path, out: Path, size=(1200, 2000)) -> None:
-    with tempfile.TemporaryDirectory() as profile:
+CHROMIUM_FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-dev-shm-usage",  # a small /dev/shm (containers) makes renderers crash or hang
+    "--disable-quic",
+    "--no-first-run",
+    "--no-default-browser-check",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-extensions",
+    "--disable-sync",
+    "--disable-breakpad",
+    "--disable-crash-reporter",
+    "--password-store=basic",
+    "--mute-audio",
+    "--hide-scrollbars",
+)
+ATTEMPT_S = 300
+"""Seconds one headless Chromium run may take: a render takes seconds on an idle machine,
+minutes on one whose cores are all busy; a run that hangs is killed and tried once more."""
+
+
+def screenshot(chromium: str, page: Path, out: Path, size=(1200, 2000), attempts: int = 2):
+    """Render ``page`` with headless Chromium into the PNG ``out`` (``size`` = width, height).
+
+    Each attempt runs in its own process group with its own profile folder: when the run
+    ends (or is killed after :data:`ATTEMPT_S`), the whole group -- the browser's renderer
+    and utility children included -- is killed before the folder is removed, so no child
+    still writes into a folder being deleted.
+    """
+    failures = []
+    for attempt in range(1, attempts + 1):
+        out.unlink(missing_ok=True)
+        profile = Path(tempfile.mkdtemp(prefix="frameskip-chromium-"))
+        log = profile.with_name(profile.name + ".log")
         cmd = [
             chromium,
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            "--hide-scrollbars",
+            *CHROMIUM_FLAGS,
             f"--user-data-dir={profile}",
             f"--screenshot={out}",
             f"--window-size={size[0]},{size[1]}",
             page.resolve().as_uri(),
         ]
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
-    assert out.is_file(), f"no screenshot (rc {done.returncode}): {done.stderr[-2000:]}"
+        try:
+            with open(log, "wb") as stderr:
+                proc = subprocess.Popen(
+                    cmd, stdout=subprocess.DEVNULL, stderr=stderr, start_new_session=True
+                )
+                try:
+                    proc.wait(timeout=ATTEMPT_S)
+                    outcome = f"exit code {proc.returncode}"
+                except subprocess.TimeoutExpired:
+                    outcome = f"still running after {ATTEMPT_S} s, killed"
+                finally:
+                    _kill_group(proc)
+            if out.is_file() and out.stat().st_size > 0:
+                return
+            tail = log.read_bytes()[-1500:].decode("utf-8", "replace")
+            failures.append(f"attempt {attempt}: no screenshot ({outcome}): {tail}")
+        finally:
+            _remove_tree(profile)
+            log.unlink(missing_ok=True)
+    pytest.fail(f"headless Chromium rendered no {out.name} for {page}:\n" + "\n".join(failures))
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    """Kill every process left in ``proc``'s process group (it leads its own session)."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass  # the group is gone: every process of it has exited
+    proc.wait()
+
+
+def _remove_tree(path: Path, tries: int = 10) -> None:
+    """Remove ``path``; an exiting process may still be closing files in it, so retry a few
+    times before leaving what remains (the system's temporary folder, not the report's)."""
+    for _ in range(tries):
+        try:
+            shutil.rmtree(path)
+            return
+        except FileNotFoundError:
+            return
+        except OSError:
+            time.sleep(0.5)
+    shutil.rmtree(path, ignore_errors=True)
 
 
 def test_report_renders_in_headless_chromium(report, chromium, tmp_path):

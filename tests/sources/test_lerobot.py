@@ -16,6 +16,7 @@ from frameskip.sources import (
 )
 from frameskip.testing import (
     CAMERA_KEY,
+    make_set,
     write_lerobot_v21_dataset,
     write_lerobot_v30_dataset,
 )
@@ -511,16 +512,130 @@ def test_info_json_with_odd_types_is_refused_naming_the_field(
     assert "info.json" in str(err.value)
 
 
-def test_v30_chunks_end_at_file_boundaries_and_cover_every_episode(tmp_path, pick_place):
+def test_v30_chunks_follow_the_frame_budget_not_the_data_files(tmp_path, pick_place):
     root = write_lerobot_v30_dataset(tmp_path / "ds", pick_place, episodes_per_file=3)
     source = open_source(root)
     lengths = [len(e["actions"]) for e in pick_place]
-    chunks = list(source.iter_action_chunks(max_frames=sum(lengths[:4])))
+    budget = sum(lengths[:2])
+    chunks = list(source.iter_action_chunks(max_frames=budget))
     ids = [c.episode_indices.tolist() for c in chunks]
-    assert sum(ids, []) == list(range(len(pick_place)))
-    assert all(len(i) % 3 == 0 for i in ids[:-1])  # whole files of 3 episodes
+    expected, held = [[]], 0  # consecutive episodes, as many as the budget holds
+    for e, n in enumerate(lengths):
+        if expected[-1] and held + n > budget:
+            expected.append([])
+            held = 0
+        expected[-1].append(e)
+        held += n
+    assert ids == expected
+    assert any(i[-1] % 3 != 2 for i in ids[:-1])  # some chunk ends inside a data file
+    assert all(c.num_frames <= budget for c in chunks)
     whole = source.read_actions()
     np.testing.assert_array_equal(np.concatenate([c.actions for c in chunks]), whole.actions)
+    for c in chunks:
+        np.testing.assert_array_equal(c.lengths, whole.lengths[c.episode_indices])
+        np.testing.assert_array_equal(c.global_from, whole.global_from[c.episode_indices])
+
+
+def _rewrite_row_groups(root: Path, rows: int) -> None:
+    """Rewrite every data file of ``root`` with row groups of ``rows`` rows."""
+    for path in (root / "data").glob("*/*.parquet"):
+        pq.write_table(pq.read_table(path), path, row_group_size=rows)
+
+
+@pytest.mark.parametrize("reuse", [False, True])
+def test_v30_chunks_from_tiny_batches_split_episodes_anywhere(tmp_path, pick_place, reuse):
+    """Row groups of 37 rows and record batches of 1, 7 or 64 rows cut episodes at any
+    row; every chunk still holds whole episodes, equal to a whole read."""
+    root = write_lerobot_v30_dataset(tmp_path / "ds", pick_place, episodes_per_file=5)
+    _rewrite_row_groups(root, 37)
+    source = open_source(root)
+    whole = source.read_actions()
+    starts = whole.offsets[:-1]
+    assert np.any(starts % 37 != 0)  # some episode starts inside a row group
+    assert pq.ParquetFile(next((root / "data").glob("*/*.parquet"))).metadata.num_row_groups > 2
+    for budget in (1, 150, 400, 10**6):
+        for rows in (1, 7, 64):
+            parts = [
+                (c.episode_indices.copy(), c.actions.copy(), c.lengths.copy())
+                for c in source.iter_action_chunks(budget, reuse, batch_rows=rows)
+            ]
+            ids = np.concatenate([p[0] for p in parts])
+            np.testing.assert_array_equal(ids, whole.episode_indices)
+            np.testing.assert_array_equal(np.concatenate([p[1] for p in parts]), whole.actions)
+            np.testing.assert_array_equal(np.concatenate([p[2] for p in parts]), whole.lengths)
+            assert all(p[2].sum() <= budget or p[2].size == 1 for p in parts)
+
+
+def test_v30_chunks_of_one_big_file_hold_a_chunk_not_the_file(tmp_path):
+    """Numpy's allocations while reading one data file chunk by chunk stay near two chunks
+    (the alternating buffers), far below the file's actions as float64."""
+    import tracemalloc
+
+    data = make_set(120, min_len=200, max_len=400, seed=4)
+    root = write_lerobot_v30_dataset(tmp_path / "ds", [data.trajectory(i) for i in range(120)])
+    assert len(list((root / "data").glob("*/*.parquet"))) == 1
+    source = open_source(root)
+    budget = 4_000
+    tracemalloc.start()
+    try:
+        for chunk in source.iter_action_chunks(budget, reuse_buffers=True, batch_rows=500):
+            assert chunk.num_frames <= budget
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    file_bytes = data.actions.size * 8
+    assert peak < file_bytes / 4, (peak, file_bytes)
+
+
+def test_v30_chunks_of_a_file_out_of_order_are_read_whole_and_sorted(tmp_path, pick_place):
+    root = write_lerobot_v30_dataset(tmp_path / "ds", pick_place, episodes_per_file=4)
+    path = root / "data" / "chunk-000" / "file-001.parquet"  # episodes 4..7
+    table = pq.read_table(path)
+    ep = table["episode_index"].to_numpy()
+    order = np.concatenate([np.flatnonzero(ep == e) for e in (4, 5, 7, 6)])
+    pq.write_table(table.take(pa.array(order)), path, row_group_size=50)
+    source = open_source(root)
+    lengths = [len(e["actions"]) for e in pick_place]
+    for budget in (lengths[0], sum(lengths[:5]), 10**6):
+        chunks = [c.actions.copy() for c in source.iter_action_chunks(budget, batch_rows=16)]
+        np.testing.assert_array_equal(np.concatenate(chunks), _expected(pick_place))
+
+
+def test_v30_chunks_of_a_selection_skip_the_other_episodes_rows(tmp_path, pick_place):
+    root = write_lerobot_v30_dataset(tmp_path / "ds", pick_place, episodes_per_file=4)
+    _rewrite_row_groups(root, 23)
+    source = LeRobotV30Source(root, episodes=[1, 2, 5, 7])
+    chunks = list(source.iter_action_chunks(10**6, batch_rows=9))
+    assert [c.episode_indices.tolist() for c in chunks] == [[1, 2, 5, 7]]
+    np.testing.assert_array_equal(chunks[0].actions, _expected(pick_place, [1, 2, 5, 7]))
+
+
+def test_v30_chunks_name_an_episode_whose_rows_disagree_with_its_length(copy_dataset, lerobot_v30):
+    root = copy_dataset(lerobot_v30)
+    path = root / "meta" / "episodes" / "chunk-000" / "file-000.parquet"
+    table = pq.read_table(path)
+    lengths = table["length"].to_numpy().copy()
+    lengths[4] += 1
+    table = table.set_column(table.schema.get_field_index("length"), "length", pa.array(lengths))
+    to_index = table["dataset_to_index"].to_numpy() + (np.arange(8) == 4)
+    table = table.set_column(
+        table.schema.get_field_index("dataset_to_index"), "dataset_to_index", pa.array(to_index)
+    )
+    pq.write_table(table, path)
+    source = open_source(root)
+    with pytest.raises(SourceError, match=r"episode 4: metadata length \d+ disagrees .*file-001"):
+        list(source.iter_action_chunks(100, batch_rows=7))
+
+
+def test_v30_chunks_name_a_corrupt_or_missing_data_file(copy_dataset, lerobot_v30):
+    root = copy_dataset(lerobot_v30)
+    bad = root / "data" / "chunk-000" / "file-001.parquet"
+    _truncate(bad)
+    with pytest.raises(SourceError, match=rf"cannot read parquet file {bad}"):
+        list(open_source(root).iter_action_chunks(100))
+    bad.unlink()
+    with pytest.raises(DatasetNotFoundError, match=rf"data file {bad} is missing"):
+        list(open_source(root).iter_action_chunks(100))
 
 
 def test_v30_chunks_in_reused_buffers_hold_the_same_actions_and_alternate(tmp_path, pick_place):
@@ -536,3 +651,73 @@ def test_v30_chunks_in_reused_buffers_hold_the_same_actions_and_alternate(tmp_pa
         seen.append(chunk.actions)
     # Chunk k reuses chunk k-2's memory, never chunk k-1's.
     assert np.shares_memory(seen[0], seen[2]) and not np.shares_memory(seen[1], seen[2])
+
+
+@pytest.mark.parametrize("fixture", ["lerobot_v30", "lerobot_v21"])
+def test_an_episode_selection_reads_lists_and_fingerprints_those_episodes(
+    fixture, request, pick_place
+):
+    from frameskip.sources import MemorySource
+
+    root = request.getfixturevalue(fixture)
+    whole = open_source(root)
+    part = open_source(root, episodes=[6, 1, 4, 1])
+    assert part.selection == (1, 4, 6) and whole.selection is None
+    assert part.total_episodes == whole.total_episodes == 8
+    assert part.episode_ids().tolist() == [1, 4, 6] and part.num_frames == sum(
+        len(pick_place[i]["actions"]) for i in (1, 4, 6)
+    )
+    assert [e.global_from for e in part.episodes()] == [
+        whole.episodes()[i].global_from for i in (1, 4, 6)
+    ]
+    np.testing.assert_array_equal(part.read_actions().actions, _expected(pick_place, [1, 4, 6]))
+    chunked = np.concatenate([t.actions for t in part.iter_action_chunks(max_frames=100)])
+    np.testing.assert_array_equal(chunked, _expected(pick_place, [1, 4, 6]))
+    assert [t.info.episode_index for t in part.iter_trajectories()] == [1, 4, 6]
+    # The fingerprint covers those episodes alone (ids, lengths, actions).
+    alone = MemorySource(
+        [pick_place[i]["actions"] for i in (1, 4, 6)], episode_indices=[1, 4, 6]
+    ).fingerprint_details()
+    details = part.fingerprint_details()
+    assert details["lengths_sha"] == alone["lengths_sha"]
+    assert details["actions_sha"] == alone["actions_sha"]
+    assert details["episodes"] == 3 and part.fingerprint() != whole.fingerprint()
+    assert set(part.data_files()) <= set(whole.data_files())
+    assert open_source(root, episodes=range(8)).selection is None  # all of them: the whole
+    with pytest.raises(SourceError, match="unknown episode id"):
+        open_source(root, episodes=[3, 99])
+    with pytest.raises(ValueError, match="empty episode selection"):
+        open_source(root, episodes=[])
+
+
+def test_data_and_video_files_are_listed_from_the_metadata(lerobot_v30, lerobot_v30_real):
+    source = open_source(lerobot_v30)
+    assert source.data_files() == [
+        lerobot_v30 / f"data/chunk-000/file-{i:03d}.parquet" for i in range(3)
+    ]  # 3 episodes per file
+    assert source.video_files() == [] and source.video_keys == ()
+    assert open_source(lerobot_v30, episodes=[4]).data_files() == [
+        lerobot_v30 / "data/chunk-000/file-001.parquet"
+    ]
+    real = open_source(lerobot_v30_real)
+    assert real.video_keys == (CAMERA_KEY,)
+    videos = real.video_files()
+    assert videos and all(v.is_file() for v in videos)
+    assert all(v.relative_to(lerobot_v30_real).parts[:2] == ("videos", CAMERA_KEY) for v in videos)
+    assert all(f.is_file() for f in real.data_files())
+
+
+def test_v21_video_files_follow_the_video_path_template(copy_dataset, lerobot_v21):
+    root = copy_dataset(lerobot_v21)
+
+    def add_camera(info):
+        info["features"]["observation.images.top"] = {"dtype": "video", "shape": [8, 8, 3]}
+        info["video_path"] = (
+            "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
+        )
+
+    _edit_info(root, add_camera)
+    files = open_source(root, episodes=[2, 5]).video_files()
+    assert files == [
+        root / f"videos/chunk-000/observation.images.top/episode_{e:06d}.mp4" for e in (2, 5)
+    ]

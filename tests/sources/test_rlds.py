@@ -98,12 +98,59 @@ FLAG_CASES = {
     "is_terminal": lambda n: np.arange(n) == 2,
 }
 
+
+def levels(e: int, n: int, offset: int = 0) -> np.ndarray:
+    """(n, SIZE, SIZE, 3) uint8 frames whose grey level encodes (episode, step)."""
+    values = np.array([(offset + 40 * e + 3 * t) % 250 for t in range(n)], dtype=np.uint8)
+    return np.broadcast_to(values[:, None, None, None], (n, SIZE, SIZE, 3)).copy()
+
+
+def layouts(trajs):
+    """The layouts of real datasets, written by TFDS's rlds_base machinery:
+    name -> (writer, trajectories, options)."""
+    rt1 = [{"actions": t["actions"], "task": t["task"]} for t in trajs[:4]]
+    base = [
+        {
+            "actions": np.asarray(t["actions"], np.float64) * 1.001,
+            "front": levels(e, len(t["actions"])),
+            "wrist": levels(e, len(t["actions"]), 100),
+        }
+        for e, t in enumerate(trajs[:4])
+    ]
+    changing = [dict(t) for t in base[:2]]
+    changing[1]["episode_index"] = (np.arange(len(changing[1]["actions"])) >= 9).astype(int)
+    rng = np.random.default_rng(0)
+    short = [{"actions": rng.normal(size=(n, 7)).astype(np.float32)} for n in (1, 2, 5, 1, 2, 7)]
+    val = [{"actions": rng.normal(size=(n, 7)).astype(np.float32)} for n in (2, 1, 3)]
+    dup = no_images(trajs[:3])
+    return {
+        "rt1": ("write_rt1_style_dataset", rt1, {}),
+        "rlds-base": ("write_rlds_base_dataset", base, {}),
+        "changing-key": ("write_rlds_base_dataset", changing, {"num_shards": 1}),
+        "splits": (
+            "write_rlds_dataset",
+            short,
+            {"num_shards": 2, "other_splits": {"val": val}, "name": "short_splits"},
+        ),
+        "dup-paths": (
+            "write_rlds_dataset",
+            dup,
+            {"num_shards": 1, "file_paths": ["/raw/a.npy", "/raw/b.npy", "/raw/a.npy"]},
+        ),
+        "config": (
+            "write_rlds_dataset",
+            no_images(trajs[:2]),
+            {"num_shards": 1, "config": "small"},
+        ),
+    }
+
+
 WRITER = """
 import pickle, sys
-from frameskip.testing.rlds import write_rlds_dataset
+from frameskip.testing import rlds
 jobs = pickle.load(open(sys.argv[1], "rb"))
-for root, trajs, options in jobs:
-    print(write_rlds_dataset(root, trajs, **options))
+for writer, root, trajs, options in jobs:
+    print(getattr(rlds, writer)(root, trajs, **options))
 """
 
 
@@ -122,7 +169,10 @@ def written(tmp_path_factory, rlds_trajs):
     for name, (trajs, options) in variants(rlds_trajs).items():
         names.append(name)
         options = {"image_formats": {"image": "jpeg", "wrist_image": "png"}, **options}
-        jobs.append((str(base / name), trajs, options))
+        jobs.append(("write_rlds_dataset", str(base / name), trajs, options))
+    for name, (writer, trajs, options) in layouts(rlds_trajs).items():
+        names.append(name)
+        jobs.append((writer, str(base / name), trajs, options))
     (base / "jobs.pkl").write_bytes(pickle.dumps(jobs))
     env = {**os.environ, "TF_CPP_MIN_LOG_LEVEL": "3"}
     done = subprocess.run(
@@ -212,8 +262,18 @@ def test_episode_key_gives_metadata_ids(source, rlds_trajs, rlds_dir):
     for traj in keyed.iter_trajectories([2, 5]):
         want = rlds_trajs[traj.info.episode_index]["actions"]
         np.testing.assert_array_equal(traj.actions, np.asarray(want, np.float32))
-    with pytest.raises(SourceError, match="scalar integer episode-level"):
+    with pytest.raises(SourceError, match="must be a scalar integer or text field"):
         open_source(rlds_dir, episode_key="steps/reward")
+    assert keyed.identity() == {
+        "key": "episode_metadata/episode_id",
+        "kind": "integer",
+        "fields": ["episode_metadata/episode_id"],
+    }
+    assert keyed.fingerprint() != source.fingerprint()  # the key is part of it
+    assert source.identity()["kind"] == "tfds_id"
+    assert source.identity()["shards"] == [
+        [p.name, n] for p, n in zip(source.shards, source.shard_lengths)
+    ]
 
 
 def test_fingerprint_sees_one_changed_action(written, source):
@@ -242,7 +302,9 @@ def test_source_contract(source):
 
 def test_nested_and_concatenated_keys_and_gripper_override(rlds_dir, source):
     joined = open_source(rlds_dir, action_key="steps/action,steps/observation/state,steps/reward")
-    assert joined.action_dim == 15 and joined.gripper_dims == (14,)
+    assert joined.action_dim == 15 and joined.gripper_dims == (6,)  # steps/action's last dim
+    other = open_source(rlds_dir, action_key="steps/observation/state,steps/reward")
+    assert other.gripper_dims is None  # several keys, none a gripper or steps/action
     full = joined.read_actions()
     base = source.read_actions()
     np.testing.assert_array_equal(full.actions[:, :7], base.actions)
@@ -273,7 +335,8 @@ def test_each_split_has_its_own_default_cache(rlds_dir):
     other.split = "test"  # the path depends on the split name alone
     cfg = resolve_config("full")
     assert default_cache_path(train, cfg) != default_cache_path(other, cfg)
-    assert default_cache_path(train, cfg).parent.name.startswith(f"{rlds_dir.name}-train-")
+    # named by the dataset (not its version folder 1.0.0) and the split
+    assert default_cache_path(train, cfg).parent.name.startswith("frameskip_rlds-train-")
 
 
 # ---------------------------------------------------------------- VAC from RLDS images
@@ -441,6 +504,249 @@ def test_the_reader_loads_no_tensorflow(rlds_dir):
     assert out.stdout.strip() == "False"
 
 
-def test_not_a_builder_dir(tmp_path, rlds_dir):
-    with pytest.raises(SourceError, match="holds the RLDS version directories 1.0.0"):
-        open_source(rlds_dir.parent)
+def test_builder_dirs_are_found_below_a_data_dir(tmp_path, rlds_dir, written):
+    """A TFDS data_dir holding one builder, its name folder and a <name>/<config>/<version>
+    layout all open the builder directory; several builders are listed; URLs are refused."""
+    for path in (rlds_dir.parent.parent, rlds_dir.parent):
+        assert open_source(path).root == rlds_dir
+    config = written["config"]
+    assert config.parts[-3:] == ("frameskip_rlds", "small", "1.0.0")
+    assert open_source(config.parent.parent.parent).root == config
+    both = tmp_path / "data_dir"
+    both.mkdir()
+    for name in ("main", "vac"):
+        shutil.copytree(written[name].parent, both / name / "frameskip_rlds")
+    with pytest.raises(SourceError, match=r"holds 2 RLDS builder directories \(main/"):
+        open_source(both)
+    with pytest.raises(SourceError, match=r"^gs://bucket/bridge/0.1.0: gs:// paths are not read"):
+        open_source("gs://bucket/bridge/0.1.0")
+
+
+# ---------------------------------------------------------------- episode keys
+
+
+def test_a_text_key_gives_ids_by_rank_and_stores_the_keys(rlds_dir, source):
+    from frameskip.sources.rlds import decode_keys
+
+    keyed = open_source(rlds_dir, episode_key="episode_metadata/file_path")
+    keys = keyed.episode_keys()
+    assert keys.tolist() == sorted(f"episode_{i}".encode() for i in range(8))
+    np.testing.assert_array_equal(keyed.episode_ids(), np.arange(8))
+    identity = keyed.identity()
+    assert identity["kind"] == "string" and identity["fields"] == ["episode_metadata/file_path"]
+    digest = keyed.fingerprint_details()["episode_keys_sha"]
+    assert decode_keys(identity["values_zlib"], 8, digest, "here") == keys.tolist()
+    with pytest.raises(ValueError, match="do not match the fingerprint"):
+        decode_keys(identity["values_zlib"], 8, "0" * 40, "here")
+    mapping = by_input(source)
+    for info, traj in zip(keyed.episodes(), keyed.iter_trajectories(), strict=True):
+        e = int(keys[info.episode_index].decode().split("_")[1])  # episode_<input index>
+        shard, pos, _ = keyed.locate(info.episode_index)
+        mine = [p for p in source.episode_ids() if source.locate(int(p))[:2] == (shard, pos)]
+        assert mapping[int(mine[0])] == e
+        np.testing.assert_array_equal(traj.actions, source.read_actions(mine).actions)
+
+
+def test_a_key_naming_two_episodes_is_refused(written):
+    root = written["dup-paths"]
+    with pytest.raises(
+        SourceError,
+        match=r"episode key 'episode_metadata/file_path' is not unique in split 'train': "
+        r"'/raw/a.npy' names 2 episodes \(frameskip_rlds-train.tfrecord-00000-of-00001 record "
+        r"\d and frameskip_rlds-train.tfrecord-00000-of-00001 record \d\).*--episode-key "
+        r"episode_metadata/file_path,episode_metadata/episode_id",
+    ):
+        open_source(root, episode_key="episode_metadata/file_path").read_actions()
+    both = open_source(root, episode_key="episode_metadata/file_path,episode_metadata/episode_id")
+    assert both.episode_keys().tolist() == [b"/raw/a.npy|0", b"/raw/a.npy|2", b"/raw/b.npy|1"]
+
+
+def test_a_per_step_key_must_be_constant_over_the_episode(written):
+    keyed = open_source(written["rlds-base"], episode_key="steps/episode_index")
+    np.testing.assert_array_equal(keyed.episode_ids(), np.arange(4))
+    assert keyed.identity()["kind"] == "integer"
+    with pytest.raises(
+        SourceError,
+        match=r"episode key 'steps/episode_index' changes within the episode \(step 0 has "
+        r".*0.*, step 9 .*1.*\); a per-step episode key must be constant",
+    ):
+        open_source(written["changing-key"], episode_key="steps/episode_index").read_actions()
+    with pytest.raises(SourceKeyError, match="episode key 'episode_metadata/missing' is not in"):
+        open_source(written["rlds-base"], episode_key="episode_metadata/missing")
+
+
+# ---------------------------------------------------------------- other layouts
+
+
+def test_rt1_style_dict_actions(written, rlds_trajs):
+    root = written["rt1"]
+    with pytest.raises(SourceKeyError) as err:
+        open_source(root)
+    text = str(err.value)
+    assert (
+        "action key 'steps/action' is a dict of 4 fields (steps/action/gripper_closedness_action "
+        "float32 (1,), steps/action/rotation_delta float32 (3,)" in text
+    )
+    assert "steps/action/terminate_episode int32 (3,)" in text
+    assert (
+        "e.g. --action-key steps/action/world_vector,steps/action/rotation_delta,"
+        "steps/action/gripper_closedness_action" in text
+    )
+    keys = (
+        "steps/action/world_vector,steps/action/rotation_delta,"
+        "steps/action/gripper_closedness_action"
+    )
+    src = open_source(root, action_key=keys + ",steps/action/terminate_episode")
+    assert src.action_dim == 10 and src.gripper_dims == (6,)  # named, not the one-hot's last
+    assert src.action_names[6] == "action/gripper_closedness_action"
+    plain = open_source(root, action_key=keys)
+    tasks = sorted(e.task for e in plain.episodes())
+    assert tasks == sorted(t["task"] for t in rlds_trajs[:4])  # natural_language_instruction
+    table = plain.read_actions()
+    got = sorted(a.astype(np.float32).tobytes() for a in table.split())
+    want = sorted(np.asarray(t["actions"], np.float32).tobytes() for t in rlds_trajs[:4])
+    assert got == want  # every action of every episode, in the keys' order
+    nameless = open_source(root, action_key="steps/action/world_vector,steps/action/rotation_delta")
+    assert nameless.gripper_dims is None  # several keys, none a gripper: no guess
+    assert open_source(root, action_key=keys, gripper_dims=()).gripper_dims is None
+
+
+def test_rlds_base_float64_actions_and_png_and_jpeg_cameras(written, rlds_trajs):
+    from frameskip.visual.frames import open_frames
+
+    src = open_source(written["rlds-base"], episode_key="episode_metadata/episode_id")
+    assert set(src.camera_keys) == {"steps/observation/front", "steps/observation/wrist"}
+    for traj in src.iter_trajectories():
+        e = traj.info.episode_index
+        want = np.asarray(rlds_trajs[e]["actions"], np.float64) * 1.001
+        # TFDS stores a float64 Tensor in a tf.train.Example float_list (float32): what is
+        # read is exactly what is stored, as TFDS's own parser returns it
+        np.testing.assert_array_equal(traj.actions, want.astype(np.float32).astype(np.float64))
+    front, wrist = open_frames(src, "front"), open_frames(src, "wrist")
+    for e in range(4):
+        steps = [0, 5, len(rlds_trajs[e]["actions"]) - 1]
+        want = levels(e, len(rlds_trajs[e]["actions"]))[steps]
+        np.testing.assert_array_equal(front.read(e, steps), want)  # PNG: exact
+        jpeg = wrist.read(e, steps).astype(float)
+        assert np.abs(jpeg - levels(e, len(rlds_trajs[e]["actions"]), 100)[steps]).max() <= 3
+
+
+def test_splits_with_one_and_two_step_episodes(written):
+    train = open_source(written["splits"])
+    val = open_source(written["splits"], split="val")
+    assert sorted(e.length for e in train.episodes()) == [1, 1, 2, 2, 5, 7]
+    assert sorted(e.length for e in val.episodes()) == [1, 2, 3]
+    assert train.fingerprint() != val.fingerprint()
+    assert val.identity_details()["split"] == "val"
+
+
+# ---------------------------------------------------------------- the commands
+
+
+def test_cli_episode_key_gripper_summary_and_reuse(rlds_dir, tmp_path):
+    from click.testing import CliRunner
+
+    from frameskip import Cache
+    from frameskip.cli import main
+
+    out = tmp_path / "keyed"
+    args = ["score", str(rlds_dir), "--out", str(out), "--ratios", "0.2"]
+    first = CliRunner().invoke(main, [*args, "--episode-key", "episode_metadata/file_path"])
+    assert first.exit_code == 0, first.output
+    assert "gripper dims: 6 (action[6])" in first.output
+    assert "split train  episodes identified by episode_metadata/file_path" in first.output
+    assert "reused" not in first.output
+    cache = Cache.load(out)
+    recorded = cache.manifest["dataset"]
+    assert recorded["split"] == "train" and recorded["root"] == str(rlds_dir.resolve())
+    assert recorded["episode_key"]["kind"] == "string"
+    again = CliRunner().invoke(main, [*args, "--episode-key", "episode_metadata/file_path"])
+    assert again.exit_code == 0 and "the cache was reused; its build read" in again.output
+    other_key = CliRunner().invoke(main, args)  # TFDS ids: another identity, refused
+    assert other_key.exit_code != 0
+    assert "episode keys differ: 'episode_metadata/file_path' != 'tfds_id'" in other_key.output
+    other_key = CliRunner().invoke(main, [*args, "--force"])
+    assert other_key.exit_code == 0 and "reused" not in other_key.output
+    assert "episodes identified by tfds_id" in other_key.output
+    none = CliRunner().invoke(
+        main, ["score", str(rlds_dir), "--out", str(tmp_path / "n"), "--gripper-dims", "none"]
+    )
+    assert none.exit_code == 0 and "gripper: none" in none.output, none.output
+    assert Cache.load(tmp_path / "n").manifest["gripper_dims"] is None
+    url = CliRunner().invoke(main, ["score", "gs://bucket/bridge/0.1.0"])
+    assert url.exit_code != 0 and "gs:// paths are not read" in url.output
+
+
+def test_report_and_inspect_reopen_split_and_keyed_caches(written, rlds_dir, tmp_path):
+    pytest.importorskip("matplotlib")
+    from click.testing import CliRunner
+
+    from frameskip.cli import main
+
+    val = tmp_path / "val"
+    scored = CliRunner().invoke(
+        main, ["score", str(written["splits"]), "--split", "val", "--out", str(val)]
+    )
+    assert scored.exit_code == 0, scored.output
+    drawn = CliRunner().invoke(
+        main,
+        [
+            "inspect",
+            str(val),
+            "--episode",
+            "1",
+            "--thumbnails",
+            "0",
+            "--out",
+            str(tmp_path / "v.png"),
+        ],
+    )
+    assert drawn.exit_code == 0 and "does not match" not in drawn.output, drawn.output
+    wrong = CliRunner().invoke(
+        main,
+        [
+            "inspect",
+            str(val),
+            "--episode",
+            "1",
+            "--split",
+            "train",
+            "--out",
+            str(tmp_path / "w.png"),
+        ],
+    )
+    assert wrong.exit_code != 0 and "scored on split 'val', not 'train'" in wrong.output
+    report = CliRunner().invoke(
+        main,
+        [
+            "report",
+            str(val),
+            "--out",
+            str(tmp_path / "r"),
+            "--episodes",
+            "1",
+            "--split",
+            "val",
+            "--thumbnails",
+            "0",
+        ],
+    )
+    assert report.exit_code == 0 and "no longer matches" not in report.output, report.output
+    keyed = tmp_path / "keyed"
+    args = ["score", str(rlds_dir), "--episode-key", "episode_metadata/file_path"]
+    assert CliRunner().invoke(main, [*args, "--out", str(keyed)]).exit_code == 0
+    pictured = CliRunner().invoke(
+        main,
+        [
+            "inspect",
+            str(keyed),
+            "--episode",
+            "3",
+            "--thumbnails",
+            "3",
+            "--out",
+            str(tmp_path / "k.png"),
+        ],
+    )
+    assert pictured.exit_code == 0, pictured.output
+    assert "no dataset available" not in pictured.output and "match" not in pictured.output

@@ -84,6 +84,23 @@ def test_episode_subset_positions_differ_from_global_index(lerobot_v30_real, ler
     assert global_index != first5  # positions are not global indices here
 
 
+def test_a_cache_of_the_selected_episodes_is_checked_against_those(
+    lerobot_v30_real, lerobot_cache, tmp_path
+):
+    from frameskip.sources import open_source
+
+    sub = open_lerobot(lerobot_v30_real, episodes=[2, 5, 6])
+    part = frameskip.Cache.build(
+        open_source(lerobot_v30_real, episodes=[2, 5, 6]), ratios=[0.2], out=tmp_path / "c"
+    )
+    ds = FrameSkipDataset(sub, part)  # verify: the fingerprint of episodes 2, 5, 6 alone
+    assert ds.layout.episode_indices.tolist() == [2, 5, 6]
+    whole_items = FrameSkipDataset(sub, lerobot_cache)  # a cache of every episode serves too
+    assert int(ds[(40, 0.2)]["index"]) == int(whole_items[(40, 0.2)]["index"])
+    with pytest.raises(CacheMismatchError, match="episode 1 of the dataset is not in the cache"):
+        FrameSkipDataset(open_lerobot(lerobot_v30_real, episodes=[1, 2]), part)
+
+
 def test_remap_index_vectorised_matches_items(toy_cache):
     cache, toy = toy_cache
     ds = FrameSkipDataset(toy, cache, metadata=True)
@@ -276,6 +293,75 @@ def test_identity_through_a_dataloader_with_workers(lerobot_v30_real, lerobot_ca
     assert len(ours) == len(theirs) == 2
     for a, b in zip(ours, theirs):
         assert_same_item(a, b)
+
+
+# -- a worker serves only the files that were verified --------------------------------------
+
+
+def remapped_tensors(tmp_path, ratio=0.5):
+    """A fresh cache of in-memory trajectories and a FrameSkipDataset over a plain torch
+    TensorDataset of the global indices (importable in a spawned worker)."""
+    from frameskip.sources import MemorySource
+    from frameskip.testing import make_set
+
+    data = make_set(6, min_len=30, max_len=60, seed=4)
+    source = MemorySource([data.trajectory(i) for i in range(6)], gripper_dims=[6])
+    cache = frameskip.Cache.build(source, ratios=[ratio], out=tmp_path / "c")
+    base = torch.utils.data.TensorDataset(torch.arange(cache.num_frames))
+    layout = EpisodeLayout.of((cache.episodes, cache.global_from, cache.lengths))
+    ds = FrameSkipDataset(base, cache, episodes=layout, default_ratio=ratio)
+    return source, cache, ds
+
+
+def rewrite_in_place(file, transform) -> None:
+    """What a foreign tool does to an array: the same file (inode) and size, other values."""
+    import os
+    import time
+
+    time.sleep(0.05)  # past the file-system clock's tick, however coarse
+    values = np.load(file)
+    header = file.stat().st_size - values.nbytes
+    os.chmod(file, 0o644)  # the build left it read-only
+    with open(file, "r+b") as fh:
+        fh.seek(header)
+        fh.write(np.ascontiguousarray(transform(values)).tobytes())
+
+
+def first_batch(ds, context):
+    loader = torch.utils.data.DataLoader(
+        ds, batch_size=4, num_workers=1, multiprocessing_context=context
+    )
+    return next(iter(loader))
+
+
+@pytest.mark.parametrize("context", ["spawn", "fork"])
+def test_a_worker_refuses_a_cache_changed_since_it_was_verified_and_the_main_process_says_why(
+    tmp_path, context
+):
+    _, cache, ds = remapped_tensors(tmp_path)
+    rewrite_in_place(cache.generation_path / "ratios" / "r0.5" / "frames.npy", lambda v: v[::-1])
+    with pytest.raises(frameskip.CacheError) as err:
+        first_batch(ds, context)
+    text = str(err.value)
+    assert "in DataLoader worker process 0" in text  # raised by the worker, re-raised here
+    assert f"{cache.path} changed since it was verified" in text
+    assert f"{cache.generation}/ratios/r0.5/frames.npy: it was modified (modification time" in text
+    assert "exited unexpectedly" not in text
+    with pytest.raises(frameskip.CacheError, match="r0.5/frames.npy: it was modified"):
+        ds[0]  # the main process refuses too
+
+
+def test_a_spawned_worker_refuses_a_cache_rebuilt_since_it_was_pickled(tmp_path):
+    source, cache, ds = remapped_tensors(tmp_path)
+    (batch,) = first_batch(ds, "spawn")  # an unchanged cache serves as in this process
+    assert batch.tolist() == [ds[i][0].item() for i in range(4)]
+    frameskip.Cache.build(source, ratios=[0.5], out=cache.path, force=True)
+    with pytest.raises(frameskip.CacheError) as err:
+        first_batch(ds, "spawn")
+    text = str(err.value)
+    assert "in DataLoader worker process 0" in text and "exited unexpectedly" not in text
+    assert f"cache {cache.path} was rebuilt since this object was pickled" in text
+    assert ds[0][0].item() == batch[0].item()  # this process still serves what it verified
 
 
 def test_metadata_is_one_tensor_and_unpacks(toy_cache):

@@ -9,7 +9,7 @@ import textwrap
 import pytest
 
 from frameskip.training import RatioSchedule
-from frameskip.training.lerobot_train import split_argv
+from frameskip.training.lerobot_train import parse_flags, split_argv
 
 pytest.importorskip("lerobot")
 pytest.importorskip("accelerate")
@@ -36,6 +36,108 @@ def test_split_argv():
     assert ours == {"cache": "/c", "warmup_steps": "2"} and rest == ["--steps=3"]
     with pytest.raises(SystemExit, match="--frameskip.cache=VALUE"):
         split_argv(["--frameskip.cache"])
+
+
+def test_parse_flags():
+    cache, schedule, build = parse_flags({"ratio": "0.3", "warmup_steps": "7"})
+    assert cache is None and build == {}
+    assert schedule == RatioSchedule(warmup_steps=7, pruned_ratio=0.3)
+    cache, schedule, build = parse_flags({"preset": "avi", "force": "true"})
+    assert build == {"preset": "avi", "force": True} and schedule == RatioSchedule()
+    assert parse_flags({"cache": "/c", "pruned_ratio": "0.4"})[:2] == (
+        "/c",
+        RatioSchedule(pruned_ratio=0.4),
+    )
+    with pytest.raises(SystemExit, match="--frameskip.preset applies when the training dataset"):
+        parse_flags({"cache": "/c", "preset": "full"})
+    with pytest.raises(SystemExit, match="name the same value"):
+        parse_flags({"ratio": "0.3", "pruned_ratio": "0.2"})
+    with pytest.raises(SystemExit, match="unknown flags"):
+        parse_flags({"ratios": "0.3"})
+    with pytest.raises(ValueError, match="nope"):
+        parse_flags({"preset": "nope"})
+    with pytest.raises(ValueError, match="--frameskip.force must be true or false"):
+        parse_flags({"force": "maybe"})
+
+
+RECORDING = """
+import json, sys
+from frameskip.training import dataset as ds_mod
+from frameskip.training.lerobot_train import main
+original = ds_mod.FrameSkipDataset.__getitems__
+def recording(self, items):
+    samples = original(self, items)
+    with open({record!r}, "a") as fh:
+        for (index, ratio), sample in zip(items, samples):
+            row = [int(index), float(ratio), int(sample["index"]),
+                   int(sample["episode_index"]), int(sample["frame_index"])]
+            fh.write(json.dumps(row) + "\\n")
+    return samples
+ds_mod.FrameSkipDataset.__getitems__ = recording
+main(sys.argv[1:])
+"""
+
+
+def test_lerobot_train_scores_the_training_dataset_when_no_cache_is_given(
+    lerobot_v30_real, tmp_path, monkeypatch
+):
+    import shutil
+    import uuid
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from frameskip import Cache
+    from frameskip.sources import lerobot_home
+    from frameskip.training.lerobot_train import training_cache
+
+    repo_id = f"local/train_{uuid.uuid4().hex[:8]}"
+    shutil.copytree(lerobot_v30_real, lerobot_home() / repo_id)  # where LeRobot looks
+    record = tmp_path / "fetched.jsonl"
+    args = [
+        "--frameskip.warmup_steps=1",
+        "--frameskip.ratio=0.3",
+        "--frameskip.pruned_batches=2",
+        f"--dataset.repo_id={repo_id}",
+        "--dataset.episodes=[0,2,5,7]",
+        *POLICY,
+        "--batch_size=4",
+        "--steps=3",
+        "--log_freq=1",
+        "--save_checkpoint=false",
+        f"--output_dir={tmp_path / 'out'}",
+        "--wandb.enable=false",
+        "--num_workers=0",
+    ]
+    user_cache = tmp_path / "user-cache"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "FRAMESKIP_CACHE_DIR": str(user_cache)}
+    script = RECORDING.replace("{record!r}", repr(str(record)))
+    run = subprocess.run(
+        [sys.executable, "-c", script, *args], capture_output=True, text=True, timeout=600, env=env
+    )
+    assert run.returncode == 0, run.stderr[-4000:]
+    assert "End of training" in run.stderr + run.stdout
+    assert f"FrameSkip: scoring {repo_id} (4 selected episodes" in run.stderr + run.stdout
+    (built,) = [p for p in user_cache.glob("*/*") if (p / "CURRENT").is_file()]
+    assert "-episodes-" in built.name
+    cache = Cache.load(built)
+    recorded = cache.manifest["dataset"]
+    assert recorded["repo_id"] == repo_id and recorded["subset"] is True
+    assert recorded["requested_root"] is None
+    assert cache.episodes.tolist() == [0, 2, 5, 7] and {0.3, 1.0} <= set(cache.ratios)
+    fetched = [json.loads(line) for line in record.read_text().splitlines()]
+    assert len(fetched) >= 12 and {f[3] for f in fetched} <= {0, 2, 5, 7}
+    schedule = RatioSchedule(warmup_steps=1, pruned_ratio=0.3, pruned_batches=2)
+    for step in range(3):
+        assert {f[1] for f in fetched[step * 4 : step * 4 + 4]} == {schedule.ratio(step)}
+    for _, ratio, _, episode, frame in fetched:
+        if ratio < 1.0:  # a pruned batch loads a frame the cache keeps at that ratio
+            assert frame in cache.retained(episode, ratio).tolist(), (episode, frame)
+    # The next run (or another rank) finds the same cache and reuses it.
+    monkeypatch.setenv("FRAMESKIP_CACHE_DIR", str(user_cache))
+    dataset = LeRobotDataset(repo_id, episodes=[0, 2, 5, 7])
+    again = training_cache(dataset, schedule)
+    assert again.path == built and again.generation == cache.generation
+    shutil.rmtree(lerobot_home() / repo_id)
 
 
 def test_lerobot_train_script_fetches_scheduled_ratios(lerobot_v30_real, lerobot_cache, tmp_path):

@@ -47,6 +47,7 @@ from frameskip.fileio import (
     TMP_MARK,
     atomic_directory,
     locked,
+    make_read_only,
     remove_temporaries,
     save_npy,
     write_json_atomic,
@@ -55,7 +56,7 @@ from frameskip.fileio import (
 from frameskip.prune import RetainedView, prune_batch
 from frameskip.scoring import FrameScores
 from frameskip.segments import Segments, check_finite
-from frameskip.sources.base import fingerprint_from_details
+from frameskip.sources.base import CHUNK_FRAMES, fingerprint_from_details
 from frameskip.validation import check_ratio
 
 logger = logging.getLogger(__name__)
@@ -77,20 +78,36 @@ def default_cache_dir() -> Path:
 
 def default_cache_path(source, config: FrameSkipConfig, vac=None) -> Path:
     """``<cache dir>/<dataset name>[-<split>]-<hash of its absolute path and split>/<config
-    hash>[-vac-<hash>]``: a source with a ``split`` (RLDS) gets one cache per split."""
+    hash>[-episodes-<hash>][-vac-<hash>]``: a source with a ``split`` (RLDS) gets one cache
+    per split, named by the dataset's name (``dataset_name``, not its version folder); a
+    dataset in LeRobot's snapshot cache (``.../datasets--<ns>--<name>/snapshots/<commit>``)
+    is named ``<ns>--<name>@<commit>``; a source opened on a selection of episodes gets one
+    cache per selection."""
     if source.root is not None:
         root = Path(source.root).resolve()
         split = getattr(source, "split", None)
         where = str(root) if split is None else f"{root}\n{split}"
-        name = root.name if split is None else f"{root.name}-{split}"
+        base = getattr(source, "dataset_name", None) or _folder_label(root)
+        name = base if split is None else f"{base}-{split}"
         label = f"{name}-{hashlib.sha256(where.encode()).hexdigest()[:8]}"
     else:
         label = f"{source.format}-{source.fingerprint()[:8]}"
     name = config.hash()
+    selection = getattr(source, "selection", None)
+    if selection is not None:
+        ids = np.asarray(selection, dtype="<i8").tobytes()
+        name += "-episodes-" + hashlib.sha256(ids).hexdigest()[:8]
     key = vac_key(vac_settings(vac))
     if key["encoder"] != "off":
         name += "-vac-" + hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:8]
     return default_cache_dir() / label / name
+
+
+def _folder_label(root: Path) -> str:
+    """``root``'s name; for a Hub snapshot folder, the repo and the commit's first 8 digits."""
+    if root.parent.name == "snapshots" and root.parent.parent.name.startswith("datasets--"):
+        return f"{root.parent.parent.name.removeprefix('datasets--')}@{root.name[:8]}"
+    return root.name
 
 
 # -- VAC settings as the manifest records them ----------------------------------------------------
@@ -148,9 +165,10 @@ class ScoringInputs:
         if table.num_episodes == 0:
             raise ValueError(f"{source.name}: the dataset has no episodes")
         _check_global_layout(table, source.name)
-        check_finite(
-            table.actions, Segments.from_lengths(table.lengths, table.episode_indices), "action"
-        )
+        if table.actions.size:  # a streaming build's layout has none (O(N) segments otherwise)
+            check_finite(
+                table.actions, Segments.from_lengths(table.lengths, table.episode_indices), "action"
+            )
         dims = tuple(gripper_dims) if gripper_dims is not None else source.gripper_dims
         scale = compute_action_scale(table.actions, cfg.importance.action_scaling)
         return cls(cfg, _resolve_prior(cfg, annotations, table), dims, scale)
@@ -213,7 +231,7 @@ def build_cache(
     threads: int | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     vac=None,
-    chunk_frames: int = 1 << 22,
+    chunk_frames: int = CHUNK_FRAMES,
 ) -> Cache:
     """Score ``source`` and write the cache (or load it if a verified, matching one exists).
 
@@ -425,8 +443,9 @@ def write_generation(root: Path, fill: Callable[[Path], tuple[dict, dict]]) -> s
 
     ``fill(tmp)`` writes the arrays into the empty temporary folder ``tmp`` and returns the
     manifest (without ``files``) and the ``files`` entries (:func:`describe_file`). The
-    manifest is written last; nothing is visible to readers before the pointer moves.
-    Call under the lock. Returns the generation's name.
+    manifest is written last, then every file is made read-only (0o444: a generation is
+    never written again); nothing is visible to readers before the pointer moves. Call
+    under the lock. Returns the generation's name.
     """
     created = not root.exists()
     _prepare_root(root)
@@ -437,6 +456,7 @@ def write_generation(root: Path, fill: Callable[[Path], tuple[dict, dict]]) -> s
             manifest, files = fill(tmp)
             manifest = {**manifest, "build_id": build_id, "complete": True, "files": files}
             write_json_atomic(tmp / MANIFEST, manifest)
+            make_read_only(tmp)
     except BaseException:
         if created:  # a failed first build leaves no trace
             shutil.rmtree(root, ignore_errors=True)
@@ -577,6 +597,19 @@ def _achieved_summary(views: dict[float, RetainedView], n_frames: int) -> dict[s
     return out
 
 
+def _origin_fields(source) -> dict:
+    """How the dataset was named (LeRobot repo id, revision, the root given for it) and
+    whether the cache holds a selection of its episodes, so that it can be found again."""
+    origin = getattr(source, "origin", None)
+    selection = getattr(source, "selection", None)
+    return {
+        "repo_id": None if origin is None else origin.repo_id,
+        "revision": None if origin is None else origin.revision,
+        "requested_root": None if origin is None or origin.root is None else str(origin.root),
+        "subset": selection is not None,
+    }
+
+
 def _manifest(req: BuildRequest, inputs: ScoringInputs, details: dict, achieved: dict) -> dict:
     source, cfg = req.source, req.config
     dims, scale = inputs.gripper_dims, inputs.action_scale
@@ -589,7 +622,9 @@ def _manifest(req: BuildRequest, inputs: ScoringInputs, details: dict, achieved:
         "dataset": {
             "name": source.name,
             "format": source.format,
-            "root": None if source.root is None else str(source.root),
+            "root": None if source.root is None else str(Path(source.root).resolve()),
+            "split": getattr(source, "split", None),
+            "episode_key": source.identity() if hasattr(source, "identity") else None,
             "action_key": source.action_key,
             "fingerprint": fingerprint_from_details(details),
             "details": details,
@@ -598,6 +633,7 @@ def _manifest(req: BuildRequest, inputs: ScoringInputs, details: dict, achieved:
             "fps": None if source.fps is None else float(source.fps),
             "camera_keys": list(source.camera_keys),
             "action_names": None if source.action_names is None else list(source.action_names),
+            **_origin_fields(source),
         },
         "gripper_dims": None if dims is None else [int(d) for d in dims],
         "action_scale": None if scale is None else [float(x) for x in scale],

@@ -18,10 +18,11 @@ A cache directory holds immutable *generations* behind one pointer file::
         ratios/r<ratio>/achieved.npy  (E,) float64 |kept| / T
     CACHE.lock                    taken by every writer (``frameskip.fileio.locked``)
 
-A build writes a new generation into a temporary folder, renames it to ``gen-<id>`` and
-then atomically replaces ``CURRENT``; older generations are deleted afterwards under the
-lock. A reader that finds its generation deleted under it re-reads ``CURRENT`` and opens
-the new one, so it always sees exactly one whole build. Symbolic links anywhere inside the
+A build writes a new generation into a temporary folder, makes its files read-only (mode
+0o444), renames it to ``gen-<id>`` and then atomically replaces ``CURRENT``; older
+generations are deleted afterwards under the lock. A reader that finds its generation
+deleted under it re-reads ``CURRENT`` and opens the new one, so it always sees exactly one
+whole build. Symbolic links anywhere inside the
 cache are refused.
 """
 
@@ -101,12 +102,20 @@ def array_names(ratios: Iterable[float]) -> list[str]:
 
 def file_checksum(path: Path, chunk: int = 1 << 20) -> str:
     """xxh3-128 hex digest of a file's bytes (about 7 GB/s on one core)."""
+    with open_no_follow(path) as fh:
+        return fd_checksum(fh.fileno(), chunk)
+
+
+def fd_checksum(fd: int, chunk: int = 1 << 20) -> str:
+    """xxh3-128 hex digest of the bytes of the open file ``fd`` (read from offset 0 with
+    ``pread``: the descriptor's position is left alone)."""
     import xxhash
 
     h = xxhash.xxh3_128()
-    with open_no_follow(path) as fh:
-        while block := fh.read(chunk):
-            h.update(block)
+    offset = 0
+    while block := os.pread(fd, chunk, offset):
+        h.update(block)
+        offset += len(block)
     return h.hexdigest()
 
 
@@ -314,8 +323,9 @@ def _validate_config(s: _Schema, m: dict) -> None:
 def _validate_dataset(s: _Schema, d: dict) -> None:
     for key in ("name", "format", "fingerprint"):
         s.get(d, key, f"dataset.{key}", "str")
-    for key in ("root", "action_key"):
+    for key in ("root", "action_key", "repo_id", "revision", "requested_root"):
         s.get(d, key, f"dataset.{key}", "str", optional=True)
+    s.get(d, "subset", "dataset.subset", "bool", optional=True)
     s.section(d, "details", "dataset.details")
     for key in ("episodes", "frames"):
         if s.get(d, key, f"dataset.{key}", "int") < 0:
@@ -323,6 +333,12 @@ def _validate_dataset(s: _Schema, d: dict) -> None:
     s.get(d, "fps", "dataset.fps", "number", optional=True)
     s.list_of(d, "camera_keys", "dataset.camera_keys", "str")
     s.list_of(d, "action_names", "dataset.action_names", "str", optional=True)
+    s.get(d, "split", "dataset.split", "str", optional=True)
+    identity = s.get(d, "episode_key", "dataset.episode_key", "object", optional=True)
+    if identity is not None:  # RLDS: what identifies an episode (sources.rlds.identity)
+        for key in ("key", "kind"):
+            s.get(identity, key, f"dataset.episode_key.{key}", "str")
+        s.list_of(identity, "fields", "dataset.episode_key.fields", "str")
 
 
 def _validate_ratios(s: _Schema, m: dict) -> list[float]:

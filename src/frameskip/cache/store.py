@@ -3,11 +3,19 @@
 :meth:`Cache.load` opens the generation ``CURRENT`` names and checks it before handing out
 a single frame (``verify=`` chooses how much; see :data:`VERIFY_LEVELS`). Arrays are
 memory-mapped read-only, so DataLoader workers share pages; a cache pickles by path.
+
+What was verified stays what is served: every array file's identity (device, inode, size,
+modification and change times; :mod:`frameskip.fileid`) is recorded when it is verified,
+through a descriptor kept beside its memory map, and :meth:`Cache.check_unchanged`
+compares it again (the training dataset does before a process serves its first item). A
+pickled cache carries the identities; the process that unpickles it reopens the files by
+path and refuses them unless they are the same files, unchanged.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -24,7 +32,7 @@ from frameskip.cache.format import (
     array_dtype,
     array_names,
     check_real_dir,
-    file_checksum,
+    fd_checksum,
     match_ratio,
     open_no_follow,
     ratio_key,
@@ -32,6 +40,7 @@ from frameskip.cache.format import (
     read_pointer,
 )
 from frameskip.config import FrameSkipConfig, resolve_config
+from frameskip.fileid import FileIdentity, OpenFiles
 from frameskip.prune import RetainedView, prune_batch, target_counts
 from frameskip.scoring import FrameScores
 from frameskip.segments import Segments
@@ -45,8 +54,10 @@ VERIFY_LEVELS = ("full", "structure", "headers")
 
 * ``headers`` (O(1): no array is read): the manifest schema, that every array file is a
   regular file (no links), its size, dtype and shape as the manifest records them and
-  consistent with the other arrays'. For a cache already verified by another process (a
-  DataLoader worker reopening its parent's cache, refused if it was rebuilt since).
+  consistent with the other arrays'. The values are not checked: a file rewritten with
+  the same size and header loads. For a cache already verified by another process (a
+  DataLoader worker reopening its parent's cache, refused if it was rebuilt since or if
+  any file is not the very file its parent verified, unchanged).
 * ``structure`` (adds, vectorised, O(E) + O(N)): the episode tables (ids ascending, lengths
   summing to the frame count, disjoint ranges), offsets monotone and ending at the frame
   count, retained frames ascending within each episode and inside its range, every
@@ -85,6 +96,11 @@ class Cache:
 
     ``episodes``, ``lengths``, ``global_from`` are (E,) int64 read-only arrays; ``path`` is
     the cache directory the user named, ``generation_path`` the build actually read.
+
+    A cache that cannot be reopened where it is unpickled (rebuilt, or a file changed since
+    the sending process verified it) unpickles as a *refused* cache: every use raises the
+    :class:`CacheError` that says why, so a DataLoader worker reports it from its first
+    item (re-raised in the main process) instead of dying while it starts.
     """
 
     def __init__(
@@ -95,11 +111,13 @@ class Cache:
         arrays: dict[str, np.ndarray],
         extra: dict[float, _RatioArrays] | None = None,
         timings: BuildTimings | None = None,
+        files: OpenFiles | None = None,
     ):
         self.path = Path(path)
         self.generation = generation
         self.manifest = manifest
         self.timings = timings
+        self._files = files if files is not None else OpenFiles()
         self.episodes: np.ndarray = arrays["episodes"]
         self.lengths: np.ndarray = arrays["lengths"]
         self.global_from: np.ndarray = arrays["global_from"]
@@ -130,15 +148,81 @@ class Cache:
 
     # -- pickling: by path, so a spawned worker maps the files again --------------------------
     def __getstate__(self) -> dict:
+        if "_refusal" in self.__dict__:
+            return self.__dict__["_state"]
         extra = {r: a for r, a in self._ratio_arrays.items() if not a.stored}
-        return {"path": str(self.path), "build_id": self.build_id, "extra": extra}
+        return {
+            "path": str(self.path),
+            "build_id": self.build_id,
+            "extra": extra,
+            "files": self._files.identities(),
+        }
 
     def __setstate__(self, state: dict) -> None:
-        loaded = Cache.load(state["path"], verify="headers")
-        if loaded.build_id != state["build_id"]:
-            raise CacheError(f"cache {state['path']} was rebuilt since this object was pickled")
+        try:
+            loaded = Cache.load(state["path"], verify="headers")
+            if loaded.build_id != state["build_id"]:
+                raise CacheError(
+                    f"cache {state['path']} was rebuilt since this object was pickled (build "
+                    f"{state['build_id']}, now {loaded.build_id}); load it again"
+                )
+            for name, sent in state.get("files", {}).items():
+                now = loaded._files.identities()[name]
+                if not sent.same(now):
+                    loaded._judge(name, sent, now, "it was verified by the process that pickled it")
+        except (CacheError, OSError) as err:
+            self.__dict__.update(path=Path(state["path"]), _state=state, _refusal=str(err))
+            return
         loaded._ratio_arrays.update(state["extra"])
         self.__dict__.update(loaded.__dict__)
+
+    def __getattr__(self, name: str):
+        refusal = self.__dict__.get("_refusal")
+        if refusal is not None and not name.startswith("__"):  # protocol probes stay probes
+            raise CacheError(refusal)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    # -- the files stay the files that were verified ------------------------------------------
+    def check_unchanged(self) -> None:
+        """Raise :class:`CacheError` if an array file this cache maps is not the file it
+        verified, unchanged: same device and inode, size, modification and change times.
+
+        O(number of files) ``fstat`` calls on the descriptors kept beside the memory maps,
+        so it checks the inodes actually mapped (also in a forked worker, and after a
+        rebuild replaced the generation: this object keeps serving the one it verified).
+        A change of the change time alone is a link added or removed (a new generation
+        sharing the file, the old one deleted), accepted; with the link count unchanged
+        (permissions changed, or a rewrite with its modification time set back) the file's
+        checksum is compared again. Also raises the refusal of a refused cache.
+        """
+        refusal = self.__dict__.get("_refusal")
+        if refusal is not None:
+            raise CacheError(refusal)
+        for name, recorded, now in self._files.changed():
+            self._judge(name, recorded, now, "it was verified")
+            self._files.accept(name, now)
+
+    def _judge(self, name: str, recorded: FileIdentity, now: FileIdentity, since: str) -> None:
+        """Accept the change of ``name`` from ``recorded`` to ``now`` or raise CacheError."""
+        if recorded.status_only(now):
+            return
+        what = "; ".join(recorded.differences(now))
+        where = f"{self.generation}/{name}"
+        advice = (
+            "a memory map of it would not serve the bytes that were verified; load the cache "
+            "again (Cache.load) to verify what it holds now, or rebuild it with "
+            "`frameskip score --force`"
+        )
+        if recorded.content_may_differ(now):
+            raise CacheError(f"cache {self.path} changed since {since}: {where}: {what}; {advice}")
+        digest = fd_checksum(self._files.fd(name))
+        expected = self.manifest["files"][name]["xxh3_128"]
+        if digest != expected:
+            raise CacheError(
+                f"cache {self.path} changed since {since}: {where}: {what}, and its xxh3-128 "
+                f"is now {digest}, the manifest records {expected}; {advice}"
+            )
+        logger.info("cache %s: %s: %s; its checksum still matches", self.path, where, what)
 
     # -- facts --------------------------------------------------------------------------------
     @property
@@ -175,6 +259,8 @@ class Cache:
         return list(self.manifest["failures"])
 
     def __repr__(self) -> str:
+        if "_refusal" in self.__dict__:
+            return f"<Cache {str(self.path)!r} refused: {self.__dict__['_refusal']}>"
         return (
             f"<Cache {str(self.path)!r} episodes={self.num_episodes} frames={self.num_frames} "
             f"ratios={self.ratios} config={self.config_hash}>"
@@ -308,7 +394,15 @@ class Cache:
         }
         extra.update({r: a for r, a in self._ratio_arrays.items() if not a.stored})
         # The manifest describes what is on disk; in-memory views show only in ``ratios``.
-        return Cache(self.path, self.generation, self.manifest, self._arrays, extra, self.timings)
+        return Cache(
+            self.path,
+            self.generation,
+            self.manifest,
+            self._arrays,
+            extra,
+            self.timings,
+            self._files,
+        )
 
     # -- compatibility ------------------------------------------------------------------------
     def check_compatible(self, source=None, config: FrameSkipConfig | None = None) -> None:
@@ -323,13 +417,11 @@ class Cache:
             )
 
     def verify(self, level: str = "full") -> None:
-        """Check this cache again at ``level`` (see :data:`VERIFY_LEVELS`); CacheError."""
+        """Check this cache again at ``level`` (see :data:`VERIFY_LEVELS`) and that its files
+        are the ones it verified before (:meth:`check_unchanged`); CacheError."""
         _check_level(level)
-        if level in ("structure", "full"):
-            _check_episode_tables(self)
-            check_structure(self)
-        if level == "full":
-            check_checksums(self)
+        self.check_unchanged()
+        _verify_mapped(self, level)
 
     # -- entry points -------------------------------------------------------------------------
     @classmethod
@@ -404,23 +496,41 @@ def open_generation(root: Path, generation: str, verify: str = "full") -> Cache:
         check_real_dir(gen / folder)
     files = manifest["files"]
     arrays = {}
+    opened = OpenFiles()
     for name in array_names(ratios):
-        arrays[name] = _map_array(gen, name, files[f"{name}.npy"])
+        arrays[name] = _map_array(gen, name, files[f"{name}.npy"], opened)
     _check_shapes(gen, manifest, arrays)
-    cache = Cache(root, generation, manifest, arrays)
-    if verify in ("structure", "full"):
-        _check_episode_tables(cache)
-        check_structure(cache)
-    if verify == "full":
-        check_checksums(cache)
+    cache = Cache(root, generation, manifest, arrays, files=opened)
+    _verify_mapped(cache, verify)
     return cache
 
 
-def _map_array(gen: Path, name: str, entry: dict) -> np.ndarray:
-    """Memory-map one ``.npy`` file read-only after checking its header against ``entry``."""
+def _verify_mapped(cache: Cache, level: str) -> None:
+    """The checks of ``level`` on what ``cache`` maps (checksums through the descriptors of
+    the mapped files), then that no file changed meanwhile (``headers`` reads no value)."""
+    if level == "headers":
+        return
+    _check_episode_tables(cache)
+    check_structure(cache)
+    if level == "full":
+        check_checksums(cache)
+    for name, recorded, now in cache._files.changed():
+        if recorded.status_only(now):  # a link added or removed (a rebuild deleting it)
+            cache._files.accept(name, now)
+            continue
+        raise CacheError(
+            f"cache {cache.path}: {cache.generation}/{name} changed while it was verified: "
+            + "; ".join(recorded.differences(now))
+        )
+
+
+def _map_array(gen: Path, name: str, entry: dict, opened: OpenFiles) -> np.ndarray:
+    """Memory-map one ``.npy`` file read-only after checking its header against ``entry``;
+    its descriptor and identity go to ``opened``."""
     file = gen / f"{name}.npy"
     fmt = np.lib.format
     with open_no_follow(file) as fh:
+        opened.add(f"{name}.npy", fh.fileno())
         size = _fstat_size(fh)
         if size != entry["bytes"]:
             raise _corrupt(gen, name, f"has {size} bytes, the manifest records {entry['bytes']}")
@@ -448,8 +558,6 @@ def _map_array(gen: Path, name: str, entry: dict) -> np.ndarray:
 
 
 def _fstat_size(fh) -> int:
-    import os
-
     return os.fstat(fh.fileno()).st_size
 
 
@@ -630,10 +738,11 @@ def _check_frames(gen, name, arrays: _RatioArrays, lengths, starts, cache: Cache
 
 
 def check_checksums(cache: Cache) -> None:
-    """Every array file's xxh3-128 digest against the manifest."""
+    """Every mapped array file's xxh3-128 digest against the manifest (read through the
+    descriptor kept beside its memory map: the bytes checked are the bytes served)."""
     gen = cache.generation_path
     for name, entry in cache.manifest["files"].items():
-        digest = file_checksum(gen / name)
+        digest = fd_checksum(cache._files.fd(name))
         if digest != entry["xxh3_128"]:
             raise CacheError(
                 f"cache {cache.path} is corrupt: {gen.name}/{name} fails its checksum "

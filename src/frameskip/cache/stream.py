@@ -1,12 +1,14 @@
 """The streaming build: a dataset of any size scored in bounded memory.
 
-Episodes are read in chunks of at most ``chunk_frames`` frames (consecutive episode ids),
-each chunk is checked, fingerprinted, scored and pruned for every ratio, and its results
-are written straight into the new generation: scores into memory-mapped ``.npy`` files
-sized for the whole dataset up front, retained frames appended per ratio and given their
-``.npy`` header at the end. Peak memory follows the chunk, not the dataset; the arrays are
-byte-identical to an in-memory build's (every cue is computed within its episode).
-Used when VAC is off and actions are not scaled dataset-wide (the defaults).
+Episodes are read in chunks of at most ``chunk_frames`` frames (consecutive episode ids;
+a source reads a chunk record batch by record batch, so a chunk may end inside a data
+file), each chunk is checked, fingerprinted, scored and pruned for every ratio, and its
+results are written straight into the new generation: scores into ``.npy`` files sized for
+the whole dataset up front, retained frames appended per ratio and given their ``.npy``
+header at the end. The next chunk is read and the current one hashed while it is scored.
+Peak memory follows the chunk, not the dataset nor its files; the arrays are byte-identical
+to an in-memory build's (every cue is computed within its episode). Used when VAC is off
+and actions are not scaled dataset-wide (the defaults).
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from frameskip.cache.format import SCORE_FIELDS, array_dtype, describe_file, rat
 from frameskip.cache.store import BuildTimings, Cache
 from frameskip.prune import RetainedView
 from frameskip.scoring import empty_scores
-from frameskip.sources.base import ActionDigest, ActionTable
+from frameskip.sources.base import CHUNK_FRAMES, ActionDigest, ActionTable
 
 
 def stream_build(
@@ -44,7 +46,7 @@ def stream_build(
     gripper_dims=None,
     threads: int | None = None,
     progress: Callable[[int], None] | None = None,
-    chunk_frames: int = 1 << 22,
+    chunk_frames: int = CHUNK_FRAMES,
     timings: BuildTimings | None = None,
 ) -> Cache:
     """Build the cache of ``req`` chunk by chunk; call under the cache lock."""
@@ -58,15 +60,17 @@ def stream_build(
     def fill(tmp: Path) -> tuple[dict, dict]:
         writer = _StreamWriter(tmp, layout, req.ratios)
         done = 0
-        with ThreadPoolExecutor(1) as hasher:  # the fingerprint hashes beside the scoring
+        # While chunk k is scored, the fingerprint hashes it and chunk k + 1 is read. Two
+        # alternating buffers suffice: chunk k + 1 goes into chunk k - 1's, which is hashed,
+        # scored and written by then.
+        with ThreadPoolExecutor(1) as hasher, ThreadPoolExecutor(1) as reader:
             pending = None
-            # Two alternating buffers suffice: a chunk is hashed and scored before the one
-            # after the next is read.
             chunks = source.iter_action_chunks(chunk_frames, reuse_buffers=True)
+            ahead = reader.submit(next, chunks, None)
             while True:
                 start = time.perf_counter()
-                chunk = next(chunks, None)
-                timings.read += time.perf_counter() - start
+                chunk = ahead.result()
+                timings.read += time.perf_counter() - start  # reading not hidden by scoring
                 if chunk is None:
                     break
                 start = time.perf_counter()
@@ -74,6 +78,7 @@ def stream_build(
                 if pending is not None:
                     pending.result()
                 pending = hasher.submit(digest.update, chunk)
+                ahead = reader.submit(next, chunks, None)
                 result = score_and_prune_batch(
                     chunk.actions,
                     chunk.lengths,
@@ -83,6 +88,7 @@ def stream_build(
                     scores_out=writer.score_buffers(chunk.num_frames),
                 )
                 writer.add(chunk, result)
+                del result  # its retained frames are written: not held while reading the next
                 timings.score += time.perf_counter() - start
                 done += chunk.num_frames
                 if progress is not None:

@@ -5,21 +5,25 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import logging
 import os
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from frameskip.fileio import (
     atomic_directory,
     locked,
+    make_read_only,
     remove_temporaries,
     save_npy,
     write_json_atomic,
 )
+from frameskip.framestore.codec import Codec, ErrorStats, describe_error
 from frameskip.framestore.decode import _Decoder, resize
 from frameskip.framestore.format import (
     STORE_FORMAT,
@@ -32,13 +36,17 @@ from frameskip.framestore.format import (
     needed_frames,
 )
 
-DEFAULT_CHUNK = 64  # frames decoded per call (bounds the decoder's memory)
+DEFAULT_CHUNK = 64  # frames decoded per call (bounds the decoder's and the writer's memory)
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass
 class BuildReport:
     """What :func:`build_store` did: frames held of all, bytes on disk, seconds (0 if an
-    up-to-date store was kept), and the bytes all frames of its cameras would take decoded."""
+    up-to-date store was kept), the bytes all frames of its cameras would take decoded, the
+    codec's label (``raw``, ``png``, ``jpeg-q90``) and, per camera, the error of the stored
+    frames against the video-decoded ones (:meth:`ErrorStats.record`; zero for raw)."""
 
     path: Path
     frames: int
@@ -48,6 +56,8 @@ class BuildReport:
     rebuilt: bool
     cameras: list[str]
     full_bytes: int
+    codec: str = "raw"
+    errors: dict = field(default_factory=dict)
 
     @classmethod
     def of(cls, store: FrameStore, seconds: float, rebuilt: bool) -> BuildReport:
@@ -63,6 +73,8 @@ class BuildReport:
             rebuilt,
             store.cameras,
             total * per_frame,
+            store.codec.label,
+            dict(m.get("errors") or {}),
         )
 
 
@@ -74,6 +86,8 @@ def build_store(
     cameras: Sequence[str] | None = None,
     delta_indices: Sequence[int] = (0,),
     size: int | None = None,
+    codec: str | Codec = "raw",
+    quality: int | None = None,
     out: str | Path | None = None,
     force: bool = False,
     chunk: int = DEFAULT_CHUNK,
@@ -88,16 +102,24 @@ def build_store(
         cameras: video keys (default: every video key of the dataset).
         delta_indices: frame offsets the cameras' ``delta_timestamps`` reach (e.g. [-1, 0]).
         size: store frames resized (shorter side, pixels); None keeps the decoded size.
-        out: the store directory (default :func:`default_store_path`).
-        force: rebuild even if an up-to-date store exists (one that differs is always
-            refused unless ``force``).
+        codec: ``raw`` (uint8 arrays), ``png`` (exact, ~4x smaller on camera footage) or
+            ``jpeg`` (lossy; ``quality`` 1-100, default 90); see :mod:`.codec`.
+        out: the store directory (default :func:`default_store_path`, which names the
+            codec for png and jpeg).
+        force: rebuild even if an up-to-date store exists (one that differs, e.g. in its
+            codec or quality, is always refused unless ``force``).
+        chunk: frames decoded, encoded and written per block: memory is bounded by one
+            block of decoded frames, whatever the dataset size.
         progress: called with (episodes done, episodes) after every episode.
 
     Returns a :class:`BuildReport`; an existing store matching every setting is kept.
     """
     ratio = cache.resolve_ratio(ratio)  # within 1e-6; KeyError naming the cached ratios
+    codec = codec if isinstance(codec, Codec) else Codec.of(codec, quality)
     if size is not None and (isinstance(size, bool) or int(size) < 1):
         raise ValueError(f"size must be a positive number of pixels, got {size!r}")
+    if isinstance(chunk, bool) or int(chunk) < 1:
+        raise ValueError(f"chunk must be a positive number of frames, got {chunk!r}")
     offsets = sorted({int(d) for d in delta_indices})
     if not offsets:
         raise ValueError("delta_indices must hold at least one offset (0: the frame itself)")
@@ -110,47 +132,55 @@ def build_store(
                 f"{dataset.root}: {key!r} is not a video key of the dataset "
                 f"(video keys: {', '.join(videos) or 'none'})"
             )
-    out = Path(out) if out is not None else default_store_path(cache, ratio)
+    out = Path(out) if out is not None else default_store_path(cache, ratio, codec)
     settings = {
         "ratio": ratio,
         "delta_indices": offsets,
-        "fingerprint": fingerprint(dataset, cache, ratio, cameras, size),
+        "fingerprint": fingerprint(dataset, cache, ratio, cameras, size, codec),
     }
+    job = _Job(cache, dataset, cameras, size, codec, int(chunk), progress)
     start = time.perf_counter()
     with _world() as (rank, world_size):
         if rank == 0:
-            built = _build_rank0(
-                cache, dataset, out, settings, cameras, size, force, chunk, progress, world_size
-            )
+            built = _build_rank0(job, out, settings, force, world_size)
         else:
             action, payload = _share(None, world_size)
             if action == "refuse":
                 raise StoreMismatchError(payload)
             built = action == "build"
             if built:
-                tmp = Path(payload[0])
+                tmp, shapes = Path(payload[0]), payload[1]
                 plan = _plan(cache, dataset, ratio, offsets)
                 decode = _Decoder(dataset)
                 try:
-                    error = _decode_share(
-                        tmp, cameras, plan, decode, size, chunk, progress, rank, world_size
-                    )
+                    outcome = _decode_share(job, tmp, plan, decode, shapes, rank, world_size)
                 finally:
                     decode.close()
-                _agree(error, world_size)
+                _agree(outcome, world_size)
                 _share(None, world_size, barrier=True)  # rank 0 has renamed the store
         seconds = time.perf_counter() - start if built else 0.0
         return BuildReport.of(FrameStore.load(out), seconds, built)
 
 
-def _build_rank0(
-    cache, dataset, out, settings, cameras, size, force, chunk, progress, world_size
-) -> bool:
+@dataclass
+class _Job:
+    """What every rank needs to decode and write its share."""
+
+    cache: Any  # a frameskip Cache
+    dataset: Any  # a LeRobotDataset
+    cameras: list[str]
+    size: int | None
+    codec: Codec
+    chunk: int
+    progress: Any  # None or a callable (episodes done, episodes)
+
+
+def _build_rank0(job: _Job, out: Path, settings: dict, force: bool, world_size: int) -> bool:
     """Rank 0 (or the only process): decide, allocate, decode its share, write the index and
     manifest, rename. Every other rank hears the decision first. Returns whether it built."""
     with locked(out):
         remove_temporaries(out)
-        problems = _existing_problems(out, settings, cameras) if out.exists() else None
+        problems = _existing_problems(out, settings, job.cameras) if out.exists() else None
         if problems is not None and not force:
             if not problems:
                 _share(("keep", None), world_size)
@@ -162,37 +192,45 @@ def _build_rank0(
             _share(("refuse", message), world_size)
             raise StoreMismatchError(message)
         with atomic_directory(out, replace=True) as tmp:
-            decode = _Decoder(dataset)
+            decode = _Decoder(job.dataset)
             try:
                 try:
-                    plan = _plan(cache, dataset, settings["ratio"], settings["delta_indices"])
-                    shapes = _allocate(tmp, cameras, plan, decode, size)
+                    ratio, offsets = settings["ratio"], settings["delta_indices"]
+                    plan = _plan(job.cache, job.dataset, ratio, offsets)
+                    shapes = _allocate(job, tmp, plan, decode)
                 except BaseException as err:
                     _share(("refuse", f"rank 0 could not start the build: {err}"), world_size)
                     raise
                 _share(("build", (str(tmp), shapes)), world_size)
-                error = _decode_share(
-                    tmp, cameras, plan, decode, size, chunk, progress, 0, world_size
-                )
+                outcome = _decode_share(job, tmp, plan, decode, shapes, 0, world_size)
             finally:
                 decode.close()
-            _agree(error, world_size)
+            stats = _agree(outcome, world_size)
             for name in ("episodes", "global_from", "positions", "timestamps"):
                 save_npy(tmp / f"{name}.npy", plan[name])
+            errors = {key: stats[key].record() for key in job.cameras if job.codec.encoded}
             manifest = {
                 "format": STORE_FORMAT,
                 "build_id": hashlib.sha256(f"{time.time_ns()}{out}".encode()).hexdigest()[:16],
                 "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "cache": str(cache.path),
-                "dataset_root": str(dataset.root),
+                "cache": str(job.cache.path),
+                "dataset_root": str(job.dataset.root),
                 "frames": int(plan["positions"].size),
-                "total_frames": int(cache.num_frames),
+                "total_frames": int(job.cache.num_frames),
                 "cameras": shapes,
-                "size": size,
+                "size": job.size,
                 "ranks": world_size,
+                "codec": {**job.codec.record(), "library": job.codec.library()},
+                "errors": errors,
                 **settings,
             }
+            if job.codec.encoded:
+                manifest["parts"] = [int(v) for v in _shares(plan, world_size)[1]]
             write_json_atomic(tmp / "manifest.json", manifest)  # last: it marks a whole store
+            make_read_only(tmp)  # never written again
+    for key in job.cameras:
+        if not job.codec.exact:
+            logger.info("%s %s: %s", out.name, key, describe_error(errors[key]))
     _share(None, world_size, barrier=True)
     return True
 
@@ -210,8 +248,9 @@ def _existing_problems(out: Path, settings: dict, cameras: Sequence[str]) -> lis
 
 
 def open_lerobot(cache):
-    """The cache's LeRobot dataset, from the root the cache recorded."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    """The cache's LeRobot dataset: from the root the cache recorded, or (named by repo id)
+    found again and fetched with its videos as LeRobot does (``resolve_recorded``)."""
+    from frameskip.sources.hub import resolve_recorded
 
     info = cache.manifest["dataset"]
     root = info.get("root")
@@ -220,9 +259,23 @@ def open_lerobot(cache):
             f"cache {cache.path} was not built from a LeRobot dataset on disk "
             f"(format {info.get('format')!r}); frame stores need one"
         )
-    if not Path(root).is_dir():
+    resolved = resolve_recorded(info, need="videos")
+    if resolved is None or not resolved.path.is_dir():
         raise FileNotFoundError(f"the cache's dataset {root} is missing (moved?); pass dataset=")
-    return LeRobotDataset(f"frameskip/{Path(root).name}", root=root)
+    if resolved.note:
+        logger.warning("%s", resolved.note)
+    return lerobot_dataset(resolved)
+
+
+def lerobot_dataset(resolved):
+    """``LeRobotDataset`` of a :class:`frameskip.sources.ResolvedDataset` (its repo id and
+    revision when it was named by one, read from the folder it was found in)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    origin = resolved.origin
+    if origin is None:
+        return LeRobotDataset(f"frameskip/{Path(resolved.path).name}", root=resolved.path)
+    return LeRobotDataset(origin.repo_id, root=resolved.path, revision=origin.revision)
 
 
 def _plan(cache, dataset, ratio: float, offsets: Sequence[int]) -> dict[str, np.ndarray]:
@@ -253,23 +306,27 @@ def _plan(cache, dataset, ratio: float, offsets: Sequence[int]) -> dict[str, np.
     }
 
 
-def _allocate(tmp: Path, cameras, plan: dict, decode, size) -> dict[str, list[int]]:
-    """Create every camera's (N, C, H, W) uint8 file (shape from its first frame)."""
+def _allocate(job: _Job, tmp: Path, plan: dict, decode) -> dict[str, list[int]]:
+    """Every camera's frame shape (from its first stored frame), checked against the codec;
+    for raw frames also each camera's (N, C, H, W) uint8 ``.npy`` file, created sparse
+    (ranks write their rows into it)."""
     from numpy.lib.format import open_memmap
 
     (tmp / "cameras").mkdir()
     n = int(plan["positions"].size)
     episode = plan["per_episode"][0][0]
     shapes = {}
-    for key in cameras:
+    for key in job.cameras:
         first = decode(episode, key, plan["timestamps"][:1].tolist())
-        if size is not None:
-            first = resize(first, int(size))
-        shapes[key] = list(first.shape[1:])
-        target = open_memmap(
-            _camera_file(tmp, key), mode="w+", dtype=np.uint8, shape=(n, *shapes[key])
-        )
-        del target
+        if job.size is not None:
+            first = resize(first, int(job.size))
+        shapes[key] = [int(v) for v in first.shape[1:]]
+        job.codec.check_shape(shapes[key])
+        if not job.codec.encoded:
+            target = open_memmap(
+                _camera_file(tmp, key), mode="w+", dtype=np.uint8, shape=(n, *shapes[key])
+            )
+            del target
     return shapes
 
 
@@ -277,48 +334,138 @@ def _camera_file(root: Path, key: str) -> Path:
     return root / "cameras" / f"{key}.npy"
 
 
-def _decode_share(tmp, cameras, plan, decode, size, chunk, progress, rank, world_size):
-    """Decode this rank's share of the episodes (contiguous, balanced by stored frames) into
-    the cameras' files; every rank writes its own slots of the same files. Alone it raises;
-    in a group it returns the error (or None) for :func:`_agree`."""
+def _part_base(root: Path, key: str, part: int) -> Path:
+    return root / "cameras" / f"{key}.part-{part:05d}"
+
+
+def _shares(plan: dict, world_size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each rank's contiguous run of episodes, balanced by stored frames: (world + 1,)
+    episode boundaries and (world + 1,) slot boundaries (the encoded parts' first frames)."""
+    counts = np.array([frames.size for _, _, frames in plan["per_episode"]], dtype=np.int64)
+    first_slot = np.concatenate([[0], np.cumsum(counts)])
+    bounds = np.searchsorted(first_slot, np.linspace(0, first_slot[-1], world_size + 1))
+    bounds[0], bounds[-1] = 0, len(counts)
+    return bounds, first_slot[bounds]
+
+
+def _decode_share(job: _Job, tmp, plan, decode, shapes, rank, world_size):
+    """Decode this rank's share of the episodes into the cameras' files (raw: its rows of
+    the shared arrays; encoded: its own part of each camera). Returns ``(error or None,
+    {camera: ErrorStats})``; alone it raises instead of returning an error."""
     try:
-        _decode_episodes(tmp, cameras, plan, decode, size, chunk, progress, rank, world_size)
+        stats = _decode_episodes(job, tmp, plan, decode, shapes, rank, world_size)
     except Exception as err:  # noqa: BLE001 - reported to every rank by _agree
         if world_size <= 1:
             raise
-        return f"{type(err).__name__}: {err}"
-    return None
+        return f"{type(err).__name__}: {err}", None
+    return None, stats
 
 
-def _decode_episodes(tmp, cameras, plan, decode, size, chunk, progress, rank, world_size) -> None:
+def _decode_episodes(job: _Job, tmp, plan, decode, shapes, rank, world_size) -> dict:
     episodes = plan["per_episode"]
+    bounds, _slot_bounds = _shares(plan, world_size)
+    lo, hi = int(bounds[rank]), int(bounds[rank + 1])
     counts = np.array([frames.size for _, _, frames in episodes], dtype=np.int64)
     first_slot = np.concatenate([[0], np.cumsum(counts)])
-    bounds = np.searchsorted(first_slot, np.linspace(0, first_slot[-1], world_size + 1))
-    lo, hi = int(bounds[rank]), int(bounds[rank + 1]) if rank + 1 < world_size else len(episodes)
-    for key in cameras:
-        target = np.load(_camera_file(tmp, key), mmap_mode="r+")
-        for done, e in enumerate(range(lo, hi), start=1):
-            episode, _row, frames = episodes[e]
-            slot = int(first_slot[e])
-            stamps = plan["timestamps"][slot : slot + frames.size].tolist()
-            for start in range(0, frames.size, chunk):
-                block = decode(episode, key, stamps[start : start + chunk])
-                if size is not None:
-                    block = resize(block, int(size))
-                block = block.numpy()
-                if block.shape[1:] != target.shape[1:]:
-                    raise StoreError(
-                        f"episode {episode}, camera {key!r}: frames of {list(block.shape[1:])}, "
-                        f"others {list(target.shape[1:])} (one store holds one frame size)"
-                    )
-                target[slot + start : slot + start + block.shape[0]] = block
-            if progress is not None:
-                progress(done, hi - lo)
-        target.flush()
-        del target
-        with open(_camera_file(tmp, key), "rb+") as fh:
-            os.fsync(fh.fileno())
+    stats = {key: ErrorStats() for key in job.cameras}
+    for key in job.cameras:
+        shape = tuple(shapes[key])
+        writer = (
+            _PartWriter(_part_base(tmp, key, rank), job.codec, stats[key])
+            if job.codec.encoded
+            else _RawWriter(_camera_file(tmp, key), shape)
+        )
+        with writer:
+            for done, e in enumerate(range(lo, hi), start=1):
+                episode, _row, frames = episodes[e]
+                slot = int(first_slot[e])
+                stamps = plan["timestamps"][slot : slot + frames.size].tolist()
+                for start in range(0, frames.size, job.chunk):
+                    block = decode(episode, key, stamps[start : start + job.chunk])
+                    if job.size is not None:
+                        block = resize(block, int(job.size))
+                    block = block.numpy()
+                    if block.shape[1:] != shape:
+                        raise StoreError(
+                            f"episode {episode}, camera {key!r}: frames of "
+                            f"{list(block.shape[1:])}, others {list(shape)} (one store holds "
+                            "one frame size)"
+                        )
+                    writer.write(block, slot + start)
+                if job.progress is not None:
+                    job.progress(done, hi - lo)
+    return stats
+
+
+class _RawWriter:
+    """Writes blocks of (S, C, H, W) uint8 rows into a ``.npy`` file at their slots with
+    ``pwrite`` (no memory map: dirty mapped pages would count as resident memory)."""
+
+    def __init__(self, path: Path, shape: tuple) -> None:
+        fmt = np.lib.format
+        self.path, self.frame_bytes = path, int(np.prod(shape))
+        with open(path, "rb") as fh:  # the header open_memmap wrote
+            version = fmt.read_magic(fh)
+            (fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0)(fh)
+            self.data_offset = fh.tell()
+        self.fd = os.open(path, os.O_WRONLY)
+
+    def write(self, block: np.ndarray, slot: int) -> None:
+        data = np.ascontiguousarray(block)
+        view, at = data.reshape(-1).data, self.data_offset + slot * self.frame_bytes
+        while view:
+            written = os.pwrite(self.fd, view, at)
+            view, at = view[written:], at + written
+
+    def __enter__(self) -> _RawWriter:
+        return self
+
+    def __exit__(self, kind, *_exc) -> None:
+        try:
+            if kind is None:
+                os.fsync(self.fd)
+        finally:
+            os.close(self.fd)
+
+
+class _PartWriter:
+    """Appends encoded frames to one part (``<key>.part-<rank>.bin``) and, when closed, its
+    (n + 1,) int64 byte offsets (``.offsets.npy``). Every frame is decoded again and
+    compared with the frame it was made from (``stats``); PNG must give it back exactly."""
+
+    def __init__(self, base: Path, codec: Codec, stats: ErrorStats) -> None:
+        self.base, self.codec, self.stats = base, codec, stats
+        self.data = open(f"{base}.bin", "wb")  # noqa: SIM115 - closed in __exit__
+        self.lengths: list[int] = []
+
+    def write(self, block: np.ndarray, slot: int) -> None:
+        channels, height, width = block.shape[1:]
+        back = np.empty((block.shape[0], height, width, channels), dtype=np.uint8)
+        for i, frame in enumerate(block):
+            encoded = self.codec.encode(frame)
+            self.data.write(encoded)
+            self.lengths.append(len(encoded))
+            self.codec.decode_into(encoded, back[i, ..., 0] if channels == 1 else back[i])
+        stored = back.transpose(0, 3, 1, 2)
+        if self.codec.exact and not np.array_equal(stored, block):
+            raise StoreError(
+                f"{self.base}.bin: a {self.codec.name} frame near slot {slot} did not decode "
+                "to the frame it was made from"
+            )
+        self.stats.add(stored, block)
+
+    def __enter__(self) -> _PartWriter:
+        return self
+
+    def __exit__(self, kind, *_exc) -> None:
+        try:
+            if kind is None:
+                self.data.flush()
+                os.fsync(self.data.fileno())
+                offsets = np.concatenate([[0], np.cumsum(self.lengths, dtype=np.int64)])
+                save_npy(Path(f"{self.base}.offsets.npy"), offsets.astype(np.int64))
+        finally:
+            self.data.close()
 
 
 @contextlib.contextmanager
@@ -344,17 +491,24 @@ def _world() -> Iterator[tuple[int, int]]:
             dist.destroy_process_group()
 
 
-def _agree(error: str | None, world_size: int) -> None:
-    """Raise on every rank if any rank's share failed (a collective)."""
+def _agree(outcome: tuple[str | None, dict | None], world_size: int) -> dict:
+    """Raise on every rank if any rank's share failed (a collective); else the ranks'
+    error statistics, merged per camera."""
+    error, stats = outcome
     if world_size <= 1:
-        return
+        return stats or {}
     import torch.distributed as dist
 
-    errors: list = [None] * world_size
-    dist.all_gather_object(errors, error)
-    failed = [f"rank {r}: {e}" for r, e in enumerate(errors) if e is not None]
+    outcomes: list = [None] * world_size
+    dist.all_gather_object(outcomes, (error, stats))
+    failed = [f"rank {r}: {e}" for r, (e, _s) in enumerate(outcomes) if e is not None]
     if failed:
         raise StoreError("the distributed store build failed: " + "; ".join(failed))
+    merged: dict[str, ErrorStats] = {}
+    for _e, per_camera in outcomes:
+        for key, value in per_camera.items():
+            merged.setdefault(key, ErrorStats()).merge(value)
+    return merged
 
 
 def _share(value, world_size: int, *, barrier: bool = False):

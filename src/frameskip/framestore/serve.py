@@ -1,9 +1,12 @@
 """Serving a store: LeRobot's video queries answered from it (:class:`StoreServer`), items
-assembled from numpy copies of the dataset's columns (:class:`LeRobotRows`)."""
+assembled from numpy copies of the dataset's columns (:class:`LeRobotRows`), a whole batch
+at a time: one gather per column, one store read and one uint8 -> float32 conversion per
+camera for all the batch's frames the store holds."""
 
 from __future__ import annotations
 
 import contextlib
+import sys
 from collections.abc import Iterator, Sequence
 
 import numpy as np
@@ -35,7 +38,14 @@ class StoreServer:
         self.fps = float(base.meta.fps)
         problems = _differences(
             self.store.manifest["fingerprint"],
-            fingerprint(base, cache, self.store.ratio, self.store.cameras, self.store.size),
+            fingerprint(
+                base,
+                cache,
+                self.store.ratio,
+                self.store.cameras,
+                self.store.size,
+                self.store.codec,
+            ),
         )
         if problems:
             raise StoreMismatchError(
@@ -60,7 +70,7 @@ class StoreServer:
             self._rows = LeRobotRows.of(self.base)
         rows = self._rows if isinstance(self._rows, LeRobotRows) else None
         if rows:
-            return [rows.item(int(p), self._query_videos) for p in positions]
+            return rows.items(positions, self)
         with self.serving():
             return [self.base[int(p)] for p in positions]
 
@@ -89,7 +99,7 @@ class StoreServer:
                 steps = np.rint(np.asarray(stamps, dtype=np.float64) * self.fps).astype(np.int64)
                 slots = self.store.slots(ep_idx, steps, stamps)
                 if slots is not None:
-                    frames = torch.from_numpy(self.store.camera(key)[slots])
+                    frames = torch.from_numpy(self.store.frames(key, slots))
             if frames is None and self.resizes and key not in self.depth:
                 if self._decode is None:
                     self._decode = _Decoder(self.base)
@@ -104,6 +114,62 @@ class StoreServer:
         if rest:
             found.update(self._decode_rest(reader, rest, ep_idx))
         return {key: found[key] for key in query_timestamps}
+
+    def batch_videos(self, episodes: np.ndarray, stamps: dict[str, np.ndarray]) -> dict:
+        """Every item's frames per camera: ``episodes`` (B,) int64 episode indices and, per
+        camera, (B, k) float64 query timestamps -> ``{camera: [B tensors]}``, each what
+        :meth:`_query_videos` gives that item (k frames, squeezed when k = 1). Frames the
+        store holds for all of an item's k timestamps are read in one store call per
+        camera and converted in one operation; the other items go through
+        :meth:`_query_videos` one by one."""
+        import torch
+
+        out: dict[str, list] = {}
+        for key, times in stamps.items():
+            found = np.zeros(episodes.size, dtype=bool)
+            slots = None
+            if key in self.store.manifest["cameras"]:
+                steps = np.rint(times * self.fps).astype(np.int64)
+                slots, found = self.store.slots_many(episodes, steps, times)
+            frames: list = [None] * episodes.size
+            if found.any():
+                assert slots is not None
+                k = times.shape[1]
+                held = torch.from_numpy(self._read(key, slots[found].ravel()))
+                held = held.unflatten(0, (-1, k))
+                if k == 1:
+                    held = held.squeeze(1)
+                for i, one in zip(np.flatnonzero(found).tolist(), held.unbind(0)):
+                    frames[i] = one
+            for i in np.flatnonzero(~found).tolist():
+                one = {key: [float(t) for t in times[i]]}
+                frames[i] = self._query_videos(one, int(episodes[i]))[key]
+            out[key] = frames
+        return out
+
+    def _read(self, key: str, slots: np.ndarray) -> np.ndarray:
+        """(S, C, H, W) frames of camera ``key`` at ``slots``, in the dataset's dtype: uint8,
+        or float32 = uint8 / 255 computed in float32 (bit for bit LeRobot's conversion).
+        Written into arrays reused from batch to batch (:class:`_Buffers`)."""
+        import torch
+
+        buffers = self.__dict__.get("_buffers")
+        if buffers is None:
+            buffers = self.__dict__["_buffers"] = _Buffers()
+        store = self.store
+        shape = (slots.size, *store.manifest["cameras"][key])
+        frames = buffers.take(f"{key}/uint8", shape, np.uint8)
+        if store.codec.encoded:
+            channels, height, width = shape[1:]
+            hwc = buffers.take(f"{key}/hwc", (slots.size, height, width, channels), np.uint8)
+            frames[...] = store.decode(key, slots, out=hwc).transpose(0, 3, 1, 2)
+        else:
+            store.frames(key, slots, out=frames)
+        if self.return_uint8:
+            return frames
+        out = buffers.take(f"{key}/float32", shape, np.float32)
+        torch.from_numpy(out).copy_(torch.from_numpy(frames)).div_(255.0)
+        return out
 
     def _decode_rest(self, reader, query_timestamps: dict[str, list[float]], ep_idx: int) -> dict:
         """What LeRobot 0.6's ``DatasetReader._query_videos`` returns for these cameras: the
@@ -124,9 +190,35 @@ class StoreServer:
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
+        state.pop("_buffers", None)
         state["_decode"] = None
         state["_rows"] = None  # rebuilt in each worker from the memory-mapped Arrow table
         return state
+
+
+class _Buffers:
+    """Arrays reused from batch to batch: :meth:`take` hands out the first ``n`` rows of a
+    kept array when no array or tensor made from it is alive any more (its reference count
+    says so: numpy views and ``torch.from_numpy`` tensors hold a reference to it), else a
+    fresh array. Memory a process touches for the first time costs page faults, which for
+    a batch of float32 frames cost more than converting them."""
+
+    def __init__(self) -> None:
+        self._arrays: dict[str, np.ndarray] = {}
+
+    def take(self, name: str, shape: tuple, dtype) -> np.ndarray:
+        array = self._arrays.get(name)
+        free = array is not None and sys.getrefcount(array) == 3  # dict, local, argument
+        if (
+            not free
+            or array is None
+            or array.dtype != dtype
+            or array.shape[1:] != tuple(shape[1:])
+            or array.shape[0] < shape[0]
+        ):
+            array = np.empty(shape, dtype=dtype)
+            self._arrays[name] = array
+        return array[: shape[0]]
 
 
 class LeRobotRows:
@@ -160,6 +252,11 @@ class LeRobotRows:
                 episodes["dataset_to_index"],
             )
         }
+        top = max(self.bounds, default=-1) + 1
+        self.episode_from = np.zeros(top, dtype=np.int64)
+        self.episode_to = np.zeros(top, dtype=np.int64)
+        for e, (a, b) in self.bounds.items():
+            self.episode_from[e], self.episode_to[e] = a, b
         self.tasks = list(meta.tasks.index)
 
     @classmethod
@@ -182,6 +279,51 @@ class LeRobotRows:
         row_of = np.full(int(index.max()) + 1, -1, dtype=np.int64)
         row_of[index] = np.arange(index.size)
         return cls(reader, columns, row_of)
+
+    def items(self, positions: Sequence[int], server: StoreServer) -> list[dict]:
+        """The items at ``positions`` (rows of the dataset's table), as :meth:`item` makes
+        each, built for the whole batch at once: every column gathered once, the delta
+        queries and their padding computed as arrays, the camera frames from
+        ``server.batch_videos``; each item's tensors are rows of those batch tensors."""
+        import torch
+
+        rows = np.asarray(positions, dtype=np.int64)
+        columns = self.columns
+        batch = {name: torch.from_numpy(array[rows]) for name, array in columns.items()}
+        n = rows.size
+        per_item: list[dict] = [{} for _ in range(n)]
+        episodes = columns["episode_index"][rows]
+        absolute = columns["index"][rows]
+        padding: dict[str, torch.Tensor] = {}
+        stamps: dict[str, np.ndarray] = {}
+        if self.delta is not None:
+            start, end = self.episode_from[episodes], self.episode_to[episodes]
+            for key, offsets in self.delta.items():
+                wanted = absolute[:, None] + np.asarray(offsets, dtype=np.int64)[None, :]
+                query = np.clip(wanted, start[:, None], end[:, None] - 1)
+                outside = (wanted < start[:, None]) | (wanted >= end[:, None])
+                padding[f"{key}_is_pad"] = torch.from_numpy(outside)
+                if key in self.video_keys:
+                    stamps[key] = columns["timestamp"][self.row_of[query]].astype(np.float64)
+                elif key in columns:
+                    batch[key] = torch.from_numpy(columns[key][self.row_of[query]])
+        for key in self.video_keys:
+            if key not in stamps:
+                stamps[key] = columns["timestamp"][rows].astype(np.float64)[:, None]
+        videos = server.batch_videos(episodes, stamps) if self.video_keys else {}
+        transforms = self.reader._image_transforms  # noqa: SLF001
+        rows_of = {name: tensor.unbind(0) for name, tensor in {**batch, **padding}.items()}
+        names = [*columns, *padding]
+        for i in range(n):
+            item = {key: videos[key][i] for key in self.video_keys}
+            for name in names:
+                item[name] = rows_of[name][i]
+            if transforms is not None:
+                for key in self.camera_keys:
+                    item[key] = transforms(item[key])
+            item["task"] = self.tasks[int(item["task_index"])]
+            per_item[i] = item
+        return per_item
 
     def item(self, position: int, query_videos) -> dict:
         import torch

@@ -11,6 +11,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from frameskip.cliutils import RATIOS, friendly
+from frameskip.extras import require
 
 console = Console()
 REPORT_EXTRA = "the report commands need: pip install 'frameskip[report]'"
@@ -42,11 +43,43 @@ ratios_option = click.option(
 )
 dataset_option = click.option(
     "--dataset",
-    type=click.Path(exists=True),
     default=None,
-    help="The dataset root (default: the one recorded in the cache, if it still exists); "
-    "gives tasks, the gripper command and thumbnails.",
+    help="The dataset: a root or a LeRobot repo id (default: the one recorded in the cache, "
+    "found again by its repo id when it moved); gives tasks, the gripper command and "
+    "thumbnails.",
 )
+root_option = click.option(
+    "--root",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="The folder of the --dataset repo id (default: $HF_LEROBOT_HOME/REPO_ID).",
+)
+revision_option = click.option(
+    "--revision", default=None, help="Hub revision of the --dataset repo id (when fetched)."
+)
+
+
+split_option = click.option(
+    "--split",
+    default=None,
+    help="RLDS: the split the cache was scored on (default: the one it records).",
+)
+
+
+def _resolve_dataset(dataset, root, revision, need: str):
+    """``--dataset`` / ``--root`` / ``--revision`` resolved (None: the recorded dataset)."""
+    if dataset is None:
+        if root is not None or revision is not None:
+            raise click.UsageError("--root and --revision name the folder of a --dataset repo id")
+        return None
+    from frameskip.sources import resolve_dataset
+
+    resolved = resolve_dataset(dataset, root=root, revision=revision, need=need)
+    if resolved.note:
+        console.print(f"note: {resolved.note}", soft_wrap=True, highlight=False)
+    return resolved
+
+
 camera_option = click.option("--camera", default=None, help="Camera key (default the first).")
 thumbnails_option = click.option(
     "--thumbnails",
@@ -61,6 +94,9 @@ thumbnails_option = click.option(
 @click.argument("cache_dir", metavar="CACHE", type=click.Path(exists=True, file_okay=False))
 @click.option("--episode", "-e", type=int, required=True, help="Episode index.")
 @dataset_option
+@root_option
+@revision_option
+@split_option
 @ratios_option
 @camera_option
 @thumbnails_option
@@ -80,7 +116,19 @@ thumbnails_option = click.option(
 )
 @friendly(REPORT_EXTRA)
 def inspect_command(
-    cache_dir, episode, dataset, ratios, camera, max_thumbnails, thumbnail_ratio, dpi, width, out
+    cache_dir,
+    episode,
+    dataset,
+    root,
+    revision,
+    split,
+    ratios,
+    camera,
+    max_thumbnails,
+    thumbnail_ratio,
+    dpi,
+    width,
+    out,
 ):
     """Draw one episode's timeline: the cue curves, the frames kept at each ratio (forced
     keeps and gripper transitions marked) and, with the dataset, thumbnails of the kept
@@ -90,8 +138,10 @@ def inspect_command(
 
     cache = _load(cache_dir)
     cache.position(episode)  # KeyError naming the cache for an unknown episode
+    need = "videos" if max_thumbnails > 0 else "data"
+    dataset = _resolve_dataset(dataset, root, revision, need)
     with console.status(f"drawing episode {episode}"):
-        link = open_dataset(cache, dataset)
+        link = open_dataset(cache, dataset, need, split)
         fig = inspect_figure(
             cache,
             episode,
@@ -127,6 +177,9 @@ def _warn_mismatch(link) -> None:
 @click.argument("cache_dir", metavar="CACHE", type=click.Path(exists=True, file_okay=False))
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Report directory.")
 @dataset_option
+@root_option
+@revision_option
+@split_option
 @click.option(
     "--episodes",
     "n_episodes",
@@ -140,7 +193,20 @@ def _warn_mismatch(link) -> None:
 @thumbnails_option
 @click.option("--dpi", default=90, show_default=True, help="Resolution of the figures.")
 @friendly(REPORT_EXTRA)
-def report_command(cache_dir, out, dataset, n_episodes, seed, ratios, camera, max_thumbnails, dpi):
+def report_command(
+    cache_dir,
+    out,
+    dataset,
+    root,
+    revision,
+    split,
+    n_episodes,
+    seed,
+    ratios,
+    camera,
+    max_thumbnails,
+    dpi,
+):
     """Write a static HTML report (opens offline): dataset summary, achieved ratios, gap
     lengths, retention per task, cue correlations, failures, one page per sampled episode."""
     from frameskip.report.html import build_report
@@ -148,6 +214,7 @@ def report_command(cache_dir, out, dataset, n_episodes, seed, ratios, camera, ma
     if n_episodes < -1:
         raise click.BadParameter(f"--episodes must be >= -1, got {n_episodes}")
     cache = _load(cache_dir)
+    dataset = _resolve_dataset(dataset, root, revision, "videos" if max_thumbnails > 0 else "data")
     with _progress() as bar:
         tasks = {}
 
@@ -169,6 +236,7 @@ def report_command(cache_dir, out, dataset, n_episodes, seed, ratios, camera, ma
             max_thumbnails=max_thumbnails,
             dpi=dpi,
             progress=progress,
+            split=split,
         )
     if result.dataset_mismatches:
         console.print(
@@ -198,6 +266,8 @@ def compare_command(cache_a, cache_b, ratios, per_episode, plot):
     selections count as 1.0)."""
     from frameskip.report.compare import Comparison, compare_caches
 
+    if plot:  # before any output: the table alone needs no extra
+        require("matplotlib", "report", "`frameskip compare --plot`")
     result = compare_caches(_load(cache_a), _load(cache_b), ratios)
     console.print(f"A: {result.label_a}", highlight=False, soft_wrap=True)
     console.print(f"B: {result.label_b}", highlight=False, soft_wrap=True)

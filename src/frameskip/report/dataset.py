@@ -31,15 +31,18 @@ class DatasetLink:
     what differs: the timelines stay the cache's, the thumbnails come from the dataset.
     """
 
-    def __init__(self, cache, root: str | Path) -> None:
+    def __init__(self, cache, root: str | Path, split: str | None = None) -> None:
         from frameskip.sources import open_source
 
         self.cache = cache
         self.root = Path(root)
-        kw = {}
-        action_key = cache.manifest["dataset"].get("action_key")
-        if action_key:
-            kw["action_key"] = action_key
+        kw: dict = {}
+        recorded = cache.manifest["dataset"]
+        if recorded.get("action_key"):
+            kw["action_key"] = recorded["action_key"]
+        kw.update(rlds_options(cache, split))
+        if recorded.get("subset"):  # a cache of some episodes: compare those alone
+            kw["episodes"] = cache.episodes.tolist()
         self.source = open_source(self.root, **kw)
         self.infos = {int(e.episode_index): e for e in self.source.episodes()}
         lengths = dict(zip(cache.episodes.tolist(), cache.lengths.tolist()))
@@ -104,30 +107,75 @@ class DatasetLink:
         return np.ascontiguousarray(images[:, ::step, ::step])
 
 
-def dataset_root(cache, dataset: str | Path | None = None) -> Path | None:
-    """``dataset`` if given (it must exist), else the root recorded in the manifest when it
-    still exists, else None."""
+def rlds_options(cache, split: str | None = None) -> dict:
+    """``split`` / ``episode_key`` to reopen the RLDS dataset of ``cache`` as it was scored
+    (the manifest records both); ``split`` overrides a cache that records none. ValueError
+    when it names another split than the recorded one."""
+    recorded = cache.manifest["dataset"]
+    if recorded.get("format") != "rlds":
+        if split is not None:
+            raise ValueError(f"--split applies to RLDS caches; {cache.path} is not one")
+        return {}
+    kw: dict = {}
+    stored = recorded.get("split")
+    if split is not None and stored is not None and split != stored:
+        raise ValueError(
+            f"the cache {cache.path} was scored on split {stored!r}, not {split!r} (score that "
+            f"split into its own cache: `frameskip score DATASET --split {split}`)"
+        )
+    if split or stored:
+        kw["split"] = split or stored
+    identity = recorded.get("episode_key") or {}
+    if identity.get("fields"):
+        kw["episode_key"] = ",".join(identity["fields"])
+    return kw
+
+
+def dataset_root(cache, dataset=None, need: str = "videos") -> Path | None:
+    """The cache's dataset on disk, or None.
+
+    ``dataset`` if given: a path, a LeRobot repo id or a
+    :class:`frameskip.sources.ResolvedDataset` (a repo id is resolved and fetched as LeRobot
+    does; it must exist). Else the dataset the manifest records: its root when it still
+    exists, else (named by repo id) the repo id resolved again, fetched when missing. For
+    a LeRobot repo id ``need`` says what must be on disk (``"videos"``: also the videos,
+    for thumbnails; ``"data"``). A recorded dataset that cannot be found is None (warned).
+    """
+    from frameskip.sources import DatasetNotFoundError, ResolvedDataset, resolve_dataset
+    from frameskip.sources.hub import resolve_recorded
+
     if dataset is not None:
-        path = Path(dataset)
-        if not path.exists():
-            raise FileNotFoundError(f"dataset {path} does not exist")
-        return path
-    recorded = cache.manifest.get("dataset", {}).get("root")
-    if recorded and Path(recorded).exists():
-        return Path(recorded)
-    return None
+        resolved = (
+            dataset if isinstance(dataset, ResolvedDataset) else resolve_dataset(dataset, need=need)
+        )
+        if not resolved.path.exists():
+            raise FileNotFoundError(f"dataset {resolved.path} does not exist")
+        return resolved.path
+    try:
+        recorded = resolve_recorded(cache.manifest.get("dataset", {}), need)
+    except DatasetNotFoundError as err:
+        logger.warning("the cache's dataset is not available: %s", err)
+        return None
+    if recorded is None:
+        return None
+    if recorded.note:
+        logger.warning("%s", recorded.note)
+    return recorded.path
 
 
-def open_dataset(cache, dataset: str | Path | None = None) -> DatasetLink | None:
+def open_dataset(
+    cache, dataset=None, need: str = "videos", split: str | None = None
+) -> DatasetLink | None:
     """The cache's dataset (see :func:`dataset_root`), or None when it is not available.
 
     A dataset given explicitly must open; the recorded root is only used when it opens.
+    An RLDS dataset is opened at the recorded split (or ``split``) and episode key.
     """
-    root = dataset_root(cache, dataset)
+    root = dataset_root(cache, dataset, need)
     if root is None:
         return None
-    if dataset is not None:
-        return DatasetLink(cache, root)
+    if dataset is not None or split is not None:
+        return DatasetLink(cache, root, split)
     try:
         return DatasetLink(cache, root)
     except (ValueError, OSError) as err:

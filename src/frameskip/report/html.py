@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -78,7 +79,7 @@ def build_report(
     cache,
     out: str | Path,
     *,
-    dataset: str | Path | None = None,
+    dataset: Any = None,
     episodes: int | None = 12,
     seed: int = 0,
     ratios: Sequence[float] | None = None,
@@ -87,16 +88,20 @@ def build_report(
     max_thumbnails: int = 10,
     dpi: int = 90,
     progress: Progress | None = None,
+    split: str | None = None,
 ) -> ReportResult:
     """Write the report of ``cache`` into the directory ``out`` (created; files replaced).
 
     Args:
-        dataset: the dataset root (default the one recorded in the manifest, when it exists):
-            it gives tasks, gripper commands and thumbnails. Without it those are left out.
+        dataset: the dataset root or LeRobot repo id (default the one recorded in the
+            manifest, found again by its repo id when it moved; see
+            :func:`frameskip.report.dataset.dataset_root`): it gives tasks, gripper
+            commands and thumbnails. Without it those are left out.
         episodes: how many episodes get a page, drawn without replacement with ``seed``
             (None: all). The summary always covers every episode.
         ratios: the ratios shown (default the cached ones below 1.0; others are pruned from
             the stored scores in memory).
+        split: an RLDS dataset's split (default the one the cache records).
     """
     start = time.perf_counter()
     out = Path(out)
@@ -106,7 +111,7 @@ def build_report(
     missing = [r for r in ratios if r not in cache.ratios]
     if missing:
         cache = cache.with_ratios(missing)
-    link = open_dataset(cache, dataset)
+    link = open_dataset(cache, dataset, "videos" if thumbnails else "data", split)
     tasks = link.tasks() if link is not None else None
     manifest = cache.manifest
     sampled = stats.sample_episodes(cache.episodes, episodes, seed)

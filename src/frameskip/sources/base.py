@@ -167,6 +167,29 @@ def select_episode_ids(
     return req
 
 
+CHUNK_FRAMES = 1 << 20
+"""Default frames per chunk of :meth:`TrajectorySource.iter_action_chunks` and so of a
+streaming cache build (1,048,576: with 7-D actions a build peaked at 0.5 - 0.7 GiB, and
+larger chunks were no faster)."""
+
+
+def plan_chunks(lengths: np.ndarray, max_frames: int) -> list[tuple[int, int]]:
+    """Split episodes of ``lengths`` (E,) into consecutive position ranges ``[a, b)`` of at
+    most ``max_frames`` frames each (one episode alone when it is longer); every episode is
+    in exactly one range, none is empty (no ranges for E = 0)."""
+    if max_frames < 1:
+        raise ValueError(f"max_frames must be a positive number of frames, got {max_frames}")
+    bounds, lo, held = [], 0, 0
+    for i, n in enumerate(np.asarray(lengths, dtype=np.int64).tolist()):
+        if i > lo and held + n > max_frames:
+            bounds.append((lo, i))
+            lo, held = i, 0
+        held += n
+    if len(lengths):
+        bounds.append((lo, len(lengths)))
+    return bounds
+
+
 DIGEST_PARTS = 8
 
 
@@ -244,6 +267,7 @@ class ActionDigest:
             "frames": self.n_frames,
             "lengths_sha": _sha(ids_lengths.reshape(-1).view(np.uint8)),
             "actions_sha": h.hexdigest(),
+            **self.source.identity_details(),
         }
 
 
@@ -268,6 +292,9 @@ def diff_fingerprint_details(old: dict, new: dict) -> list[str]:
         "frames": "number of frames",
         "lengths_sha": "episode ids or lengths",
         "actions_sha": "action values",
+        "split": "splits",
+        "episode_key": "episode keys",
+        "episode_keys_sha": "episode key values",
     }
     out = []
     for key, label in labels.items():
@@ -286,7 +313,10 @@ class TrajectorySource(abc.ABC):
     ``"hdf5-robomimic"``, ``"memory"``), ``root`` (dataset path or None),
     ``action_key``, ``fps`` (Hz or None), ``camera_keys`` (image/video keys the
     dataset declares; never read), ``gripper_dims`` (non-negative action dims holding
-    a gripper command, or None), ``action_names`` (one per action dim, or None).
+    a gripper command, or None), ``action_names`` (one per action dim, or None),
+    ``selection`` (the episode ids a source opened on part of a dataset reads, or None:
+    all), ``origin`` (a :class:`frameskip.sources.hub.DatasetOrigin` for a dataset named
+    by a LeRobot repo id, else None).
     """
 
     format: str
@@ -296,6 +326,8 @@ class TrajectorySource(abc.ABC):
     camera_keys: tuple[str, ...]
     gripper_dims: tuple[int, ...] | None
     action_names: tuple[str, ...] | None
+    selection: tuple[int, ...] | None = None
+    origin: Any = None
 
     _fingerprint_cache: dict | None = None
 
@@ -336,7 +368,7 @@ class TrajectorySource(abc.ABC):
         return np.asarray([e.episode_index for e in self.episodes()], dtype=np.int64)
 
     def iter_action_chunks(
-        self, max_frames: int = 1 << 22, reuse_buffers: bool = False
+        self, max_frames: int = CHUNK_FRAMES, reuse_buffers: bool = False
     ) -> Iterator[ActionTable]:
         """The actions of every episode in ascending id order, as tables of consecutive
         episodes holding at most ``max_frames`` frames each (one episode when longer), so
@@ -347,16 +379,10 @@ class TrajectorySource(abc.ABC):
         chunk's ``actions`` then stay valid only until the chunk after the next one is
         requested. Sources without buffers ignore it.
         """
-        ids: list[int] = []
-        frames = 0
-        for info in self.episodes():
-            if ids and frames + info.length > max_frames:
-                yield self.read_actions(ids)
-                ids, frames = [], 0
-            ids.append(info.episode_index)
-            frames += info.length
-        if ids:
-            yield self.read_actions(ids)
+        ids = self.episode_ids()
+        lengths = np.asarray([e.length for e in self.episodes()], dtype=np.int64)
+        for a, b in plan_chunks(lengths, max_frames):
+            yield self.read_actions(ids[a:b].tolist())
 
     def fingerprint_details(self, table: ActionTable | None = None) -> dict:
         """Parts of the content fingerprint, so a mismatch can be explained.
@@ -374,6 +400,11 @@ class TrajectorySource(abc.ABC):
                 digest.update(chunk)
             self._fingerprint_cache = digest.details()
         return dict(self._fingerprint_cache)
+
+    def identity_details(self) -> dict:
+        """More fingerprint parts naming how episodes are identified (RLDS: split and
+        episode key); empty for sources whose episode ids are the dataset's own."""
+        return {}
 
     def fingerprint(self) -> str:
         """Hex digest over format, action key, episode ids + lengths and action bytes."""

@@ -15,6 +15,11 @@ Layouts:
 
 Default gripper dims: action dims whose ``names`` entry in ``info.json`` contains
 "gripper" (case-insensitive); None when the names are missing or mention no gripper.
+
+``episodes=`` opens a selection of the episodes (LeRobot's ``episodes`` argument): the
+source then reads, fingerprints and lists the files of those episodes alone
+(``selection`` names them, None when they are every episode; ``total_episodes`` counts
+the whole dataset).
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ import numpy as np
 from frameskip.extras import require
 
 from .base import (
+    CHUNK_FRAMES,
     ActionTable,
     DatasetNotFoundError,
     IndexedSource,
@@ -42,6 +48,8 @@ from .base import (
     Trajectory,
     gripper_dims_from_names,
     normalize_gripper_dims,
+    plan_chunks,
+    select_episode_ids,
 )
 
 logger = logging.getLogger(__name__)
@@ -51,11 +59,13 @@ __all__ = ["LeRobotV21Source", "LeRobotV30Source", "lerobot_reader", "open_lerob
 _CAMERA_DTYPES = ("video", "image")
 _V3_DATA_DEFAULT = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 _V2_DATA_DEFAULT = "data/chunk-{episode_chunk:03d}/episode_{episode_index:06d}.parquet"
+_V3_VIDEO_DEFAULT = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+_V2_VIDEO_DEFAULT = "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_index:06d}.mp4"
 
 
 def _pa():
     names = ("pyarrow", "pyarrow.compute", "pyarrow.dataset", "pyarrow.parquet")
-    return tuple(require(name, "data", "reading LeRobot datasets") for name in names)
+    return tuple(require(name, None, "reading LeRobot datasets") for name in names)
 
 
 # --------------------------------------------------------------------------- info.json
@@ -321,6 +331,7 @@ class _LeRobotSource(IndexedSource):
         action_key: str = "action",
         gripper_dims: int | Sequence[int] | None = None,
         state_keys: Sequence[str] = (),
+        episodes: Sequence[int] | None = None,
     ) -> None:
         self.root = Path(root)
         self.info = read_info(self.root)
@@ -370,13 +381,21 @@ class _LeRobotSource(IndexedSource):
             )
 
         meta = self._load_episode_meta()
+        # Every episode's data file, selected or not: which files hold other episodes too.
+        self._all_file_key = meta.file_key
+        self.total_episodes = int(meta.ids.size)
+        if meta.ids.size == 0:
+            raise SourceError(f"{self.root}: the dataset has zero episodes")
+        if np.any(meta.ids[1:] == meta.ids[:-1]):
+            dup = int(meta.ids[1:][meta.ids[1:] == meta.ids[:-1]][0])
+            raise SourceError(f"{self.root}: episode {dup} appears twice in the episode metadata")
+        if episodes is not None:
+            chosen = select_episode_ids(meta.ids, episodes, str(self.root))
+            if chosen.size < meta.ids.size:  # every episode: the whole dataset, no selection
+                meta = _select_meta(meta, chosen)
+                self.selection = tuple(int(e) for e in meta.ids)
         self._set_episodes(meta.ids, meta.lengths, meta.global_from, meta.tasks)
         self._file_key = meta.file_key
-        if self._ids.size == 0:
-            raise SourceError(f"{self.root}: the dataset has zero episodes")
-        if np.any(self._ids[1:] == self._ids[:-1]):
-            dup = int(self._ids[1:][self._ids[1:] == self._ids[:-1]][0])
-            raise SourceError(f"{self.root}: episode {dup} appears twice in the episode metadata")
         logger.debug(
             "%s: %s, %d episodes, %d frames, action %r D=%d",
             self.root,
@@ -400,6 +419,20 @@ class _LeRobotSource(IndexedSource):
     @abc.abstractmethod
     def _episode_file(self, ep: int) -> Path | None:
         """The data file holding episode ``ep`` (None when unknown)."""
+
+    @abc.abstractmethod
+    def video_files(self) -> list[Path]:
+        """Every video file the (selected) episodes' video cameras are stored in."""
+
+    def data_files(self) -> list[Path]:
+        """Every parquet data file the (selected) episodes are read from (they may be
+        missing: a dataset whose ``meta/`` alone was downloaded)."""
+        return list(dict.fromkeys(f for group in self._file_groups(self._ids) for f in group[0]))
+
+    @property
+    def video_keys(self) -> tuple[str, ...]:
+        """The cameras stored as video (``dtype`` "video")."""
+        return tuple(k for k in self.camera_keys if self.features[k].get("dtype") == "video")
 
     _check_index_column = False
 
@@ -632,35 +665,111 @@ class LeRobotV30Source(_LeRobotSource):
             raise DatasetNotFoundError(f"{self.root}: no parquet files under {self.root / 'data'}")
         return files
 
+    read_batch_rows = 1 << 16
+    """Rows per record batch that :meth:`iter_action_chunks` reads from a data file."""
+
     def iter_action_chunks(
-        self, max_frames: int = 1 << 22, reuse_buffers: bool = False
+        self,
+        max_frames: int = CHUNK_FRAMES,
+        reuse_buffers: bool = False,
+        *,
+        batch_rows: int | None = None,
     ) -> Iterator[ActionTable]:
-        """As the base, but chunks end at data-file boundaries, so every file is read once
-        and whole (no row filtering); a file larger than ``max_frames`` is one chunk."""
-        if self._file_key is None or self._ids.size == 0:
+        """As the base (chunks planned from the episode metadata alone), reading each data
+        file record batch by record batch (``batch_rows`` rows of the episode index and
+        action columns, default :attr:`read_batch_rows`) straight into the chunk's buffer:
+        an episode may span batches, row groups, files and the end of a chunk's reading,
+        and memory follows the chunk, not the data file.
+
+        Every batch is checked against the metadata (the expected episodes, each whole,
+        in ascending order). A data file whose rows are not so (episodes out of order, rows
+        of other episodes) is read whole instead, which sorts and filters its rows or names
+        what is wrong, as :meth:`read_actions` does.
+        """
+        groups = self._stream_groups()
+        if groups is None:  # no file per episode, or files whose episodes interleave
             yield from super().iter_action_chunks(max_frames, reuse_buffers)
             return
-        keys = self._file_key
-        starts = np.flatnonzero(np.r_[True, np.any(keys[1:] != keys[:-1], axis=1)])
-        frames = np.add.reduceat(self._lengths, starts)
-        bounds, lo, held = [], 0, 0
-        for a, n in zip(starts.tolist(), frames.tolist()):
-            if held and held + n > max_frames:
-                bounds.append((lo, a, held))
-                lo, held = a, 0
-            held += n
-        bounds.append((lo, self._ids.size, held))
-        largest = max(n for _, _, n in bounds)
+        rows_per_batch = int(batch_rows or self.read_batch_rows)
+        if rows_per_batch < 1:
+            raise ValueError(f"batch_rows must be a positive number of rows, got {batch_rows}")
         width = _feature_width(self.features[self.action_key], self.action_key, str(self.root))
-        buffers: list[np.ndarray | None] = [None, None]
-        for k, (a, b, _) in enumerate(bounds):
-            if reuse_buffers and buffers[k % 2] is None:
-                buffers[k % 2] = np.empty((largest, width), dtype=np.float64)
-            yield self.read_actions(self._ids[a:b].tolist(), out=buffers[k % 2])
+        asm = _ChunkAssembler(self, plan_chunks(self._lengths, max_frames), width, reuse_buffers)
+        yield from asm.advance(0)
+        row = 0  # rows of the files before this one
+        for path, a, b, needs_filter in groups:
+            try:
+                for column in self._ordered_batches(path, a, b, needs_filter, rows_per_batch):
+                    yield from asm.place_arrow(column, self.action_key, str(path))
+            except _OutOfOrder:
+                table = self.read_actions(self._ids[a:b].tolist())
+                skip = asm.rewind(row)  # rows already handed out are those of the whole read
+                yield from asm.place(table.actions[skip:])
+            row += int(self._lengths[a:b].sum())
+        if asm.pending:
+            raise SourceError(f"{self.root}: the data files hold fewer rows than the metadata")
+
+    def _stream_groups(self) -> list[tuple[Path, int, int, bool]] | None:
+        """``(data file, first, end position, file holds other episodes)`` per file in
+        episode order, or None when episodes are not grouped by file that way."""
+        if self._file_key is None or self._ids.size == 0:
+            return None
+        out, a = [], 0
+        for files, ids, needs_filter in self._file_groups(self._ids):
+            b = a + ids.size
+            if not np.array_equal(ids, self._ids[a:b]):
+                return None
+            out.append((files[0], a, b, needs_filter))
+            a = b
+        return out
+
+    def _ordered_batches(
+        self, path: Path, a: int, b: int, needs_filter: bool, batch_rows: int
+    ) -> Iterator[Any]:
+        """The action column of ``path``'s record batches holding episodes ``a .. b-1``
+        (positions), checked batch by batch against their metadata; raises
+        :class:`_OutOfOrder` at the first row that is not the next expected one."""
+        pa, pc, _, pq = _pa()
+        if not path.is_file():
+            raise DatasetNotFoundError(
+                f"{self.root}: data file {path} is missing (referenced by the episode metadata)"
+            )
+        try:
+            reader = pq.ParquetFile(path)
+        except Exception as exc:  # noqa: BLE001 - any failure names the file
+            raise SourceError(f"cannot read parquet file {path}: {exc}") from exc
+        names = reader.schema_arrow.names
+        columns = list(dict.fromkeys(["episode_index", self.action_key]))
+        absent = [c for c in columns if c not in names]
+        if absent:
+            raise SourceKeyError(
+                f"{self.root}: column {absent[0]!r} not found in {path}; available columns: "
+                f"{', '.join(names)}"
+            )
+        ids, lengths = self._ids[a:b], self._lengths[a:b]
+        nonempty = lengths > 0
+        expected_ids = ids[nonempty]
+        starts = np.zeros(expected_ids.size + 1, dtype=np.int64)
+        np.cumsum(lengths[nonempty], out=starts[1:])
+        value_set = pa.array(ids) if needs_filter else None
+        done = 0
+        for batch in _record_batches(reader, columns, batch_rows, path):
+            if value_set is not None:
+                batch = batch.filter(pc.is_in(batch.column("episode_index"), value_set=value_set))
+            if batch.num_rows == 0:
+                continue
+            column = pa.chunked_array([batch.column("episode_index")])
+            ep = _to_int(column, "episode_index", str(path))
+            if not _rows_follow(ep, done, starts, expected_ids):
+                raise _OutOfOrder
+            done += ep.size
+            yield batch.column(self.action_key)
+        if done != int(starts[-1]):
+            raise _OutOfOrder
 
     def _file_groups(self, sel: np.ndarray) -> list[tuple[list[Path], np.ndarray, bool]]:
         if self._file_key is None:
-            return [(self._all_data_files(), sel, sel.size != self._ids.size)]
+            return [(self._all_data_files(), sel, sel.size != self.total_episodes)]
         pos = np.asarray([self._pos[int(e)] for e in sel], dtype=np.int64)
         keys = self._file_key[pos]
         uniq, inverse = np.unique(keys, axis=0, return_inverse=True)
@@ -668,7 +777,7 @@ class LeRobotV30Source(_LeRobotSource):
         groups = []
         for g, (c, f) in enumerate(uniq):
             ids = sel[inverse == g]
-            n_in_file = int(np.all(self._file_key == (c, f), axis=1).sum())
+            n_in_file = int(np.all(self._all_file_key == (c, f), axis=1).sum())
             groups.append(([self._data_path(int(c), int(f))], ids, n_in_file != ids.size))
         groups.sort(key=lambda g: int(g[1][0]))
         return groups
@@ -678,6 +787,36 @@ class LeRobotV30Source(_LeRobotSource):
             return None
         c, f = self._file_key[self._pos[ep]]
         return self._data_path(int(c), int(f))
+
+    def video_files(self) -> list[Path]:
+        """From each camera's ``videos/<key>/chunk_index`` / ``file_index`` columns of the
+        episode metadata and ``video_path`` of info.json."""
+        _, _, _, pq = _pa()
+        if not self.video_keys:
+            return []
+        template = self.info.get("video_path") or _V3_VIDEO_DEFAULT
+        found: dict[Path, None] = {}
+        for p in self._episode_meta_files():
+            names = _parquet_schema_names(p)
+            for key in self.video_keys:
+                cols = [f"videos/{key}/chunk_index", f"videos/{key}/file_index"]
+                absent = [c for c in cols if c not in names]
+                if absent:
+                    raise SourceError(
+                        f"{p}: episode metadata lacks column {absent[0]!r} for video {key!r}"
+                    )
+                try:
+                    table = pq.read_table(p, columns=["episode_index", *cols])
+                except Exception as exc:  # noqa: BLE001
+                    raise SourceError(f"cannot read parquet file {p}: {exc}") from exc
+                ep = _to_int(table["episode_index"], "episode_index", str(p))
+                chunk = _to_int(table[cols[0]], cols[0], str(p))
+                file = _to_int(table[cols[1]], cols[1], str(p))
+                keep = np.isin(ep, self._ids)
+                for c, f in sorted(set(zip(chunk[keep].tolist(), file[keep].tolist()))):
+                    rel = template.format(video_key=key, chunk_index=c, file_index=f)
+                    found[self.root / rel] = None
+        return list(found)
 
 
 class LeRobotV21Source(_LeRobotSource):
@@ -728,8 +867,170 @@ class LeRobotV21Source(_LeRobotSource):
         template = self.info.get("data_path") or _V2_DATA_DEFAULT
         return self.root / template.format(episode_chunk=ep // self._chunks_size, episode_index=ep)
 
+    def video_files(self) -> list[Path]:
+        """One per episode and video camera, from ``video_path`` of info.json."""
+        template = self.info.get("video_path") or _V2_VIDEO_DEFAULT
+        return [
+            self.root
+            / template.format(
+                video_key=key, episode_chunk=int(e) // self._chunks_size, episode_index=int(e)
+            )
+            for key in self.video_keys
+            for e in self._ids
+        ]
+
     def _file_groups(self, sel: np.ndarray) -> list[tuple[list[Path], np.ndarray, bool]]:
         return [([self._episode_file(int(e))], sel[i : i + 1], False) for i, e in enumerate(sel)]
+
+
+def _select_meta(meta: _EpisodeMeta, ids: np.ndarray) -> _EpisodeMeta:
+    """The rows of ``meta`` for episode ids ``ids`` (sorted, all present)."""
+    rows = np.searchsorted(meta.ids, ids)
+    return _EpisodeMeta(
+        meta.ids[rows],
+        meta.lengths[rows],
+        meta.global_from[rows],
+        [meta.tasks[i] for i in rows.tolist()],
+        None if meta.file_key is None else meta.file_key[rows],
+    )
+
+
+# --------------------------------------------------------------------------- chunks from batches
+
+
+class _OutOfOrder(Exception):
+    """A data file's rows are not the expected episodes, each whole, in ascending order."""
+
+
+def _rows_follow(ep: np.ndarray, done: int, starts: np.ndarray, ids: np.ndarray) -> bool:
+    """Whether episode ids ``ep`` (k,) are rows ``done .. done+k-1`` of the expected rows:
+    the episodes ``ids`` (non-empty ones) one after the other, episode j from row
+    ``starts[j]`` (``starts`` (n + 1,) ends with the row count)."""
+    k = ep.size
+    if done + k > int(starts[-1]):
+        return False
+    first = int(np.searchsorted(starts, done, side="right"))  # episode of row `done`, plus 1
+    last = int(np.searchsorted(starts, done + k, side="left"))
+    cuts = np.flatnonzero(ep[1:] != ep[:-1]) + 1
+    return (
+        int(ep[0]) == int(ids[first - 1])
+        and np.array_equal(cuts, starts[first:last] - done)
+        and np.array_equal(ep[cuts], ids[first:last])
+    )
+
+
+def _record_batches(reader, columns: list[str], batch_rows: int, path: Path) -> Iterator[Any]:
+    """``reader``'s record batches of ``columns``, at most ``batch_rows`` rows each, read
+    over runs of consecutive row groups of about ``batch_rows`` rows (one reader per run:
+    pyarrow keeps what one reader has read until it is closed)."""
+    pa, _, _, _ = _pa()
+    meta = reader.metadata
+    runs: list[list[int]] = [[]]
+    held = 0
+    for g in range(meta.num_row_groups):
+        if held >= batch_rows:
+            runs.append([])
+            held = 0
+        runs[-1].append(g)
+        held += meta.row_group(g).num_rows
+    for run in runs:
+        if not run:
+            continue
+        batches = reader.iter_batches(
+            batch_size=batch_rows, row_groups=run, columns=columns, use_threads=True
+        )
+        while True:
+            try:
+                batch = next(batches, None)
+            except (pa.ArrowException, OSError) as exc:
+                raise SourceError(f"cannot read parquet file {path}: {exc}") from exc
+            if batch is None:
+                break
+            yield batch
+
+
+class _ChunkAssembler:
+    """Chunks of planned episode ranges (``bounds``, positions into the source's episode
+    table) assembled from rows that arrive in order: rows are written into the current
+    chunk's buffer, and a chunk is handed out as soon as all its frames are in. With
+    ``reuse`` two buffers of the largest chunk's size alternate."""
+
+    def __init__(self, source, bounds: list[tuple[int, int]], width: int, reuse: bool):
+        self.source, self.bounds, self.width, self.reuse = source, bounds, width, reuse
+        offsets = np.zeros(source._lengths.size + 1, dtype=np.int64)
+        np.cumsum(source._lengths, out=offsets[1:])
+        self.sizes = [int(offsets[b] - offsets[a]) for a, b in bounds]
+        self.k = 0  # the chunk being filled
+        self.start = 0  # stream row of its first frame
+        self.filled = 0
+        self._spare: list[np.ndarray | None] = [None, None]
+        self._buffer = self._buffer_for(0) if bounds else np.empty((0, width))
+
+    @property
+    def pending(self) -> bool:
+        """Whether some planned chunk is not handed out yet."""
+        return self.k < len(self.bounds)
+
+    def _buffer_for(self, k: int) -> np.ndarray:
+        if not self.reuse:
+            return np.empty((self.sizes[k], self.width), dtype=np.float64)
+        if self._spare[k % 2] is None:
+            self._spare[k % 2] = np.empty((max(self.sizes), self.width), dtype=np.float64)
+        buffer = self._spare[k % 2]
+        assert buffer is not None
+        return buffer
+
+    def _room(self, where: str) -> int:
+        if not self.pending:
+            raise SourceError(f"{where}: more data rows than the episode metadata lists")
+        return self.sizes[self.k] - self.filled
+
+    def advance(self, m: int) -> Iterator[ActionTable]:
+        """Count ``m`` more rows written; yield every chunk thereby complete."""
+        self.filled += m
+        while self.pending and self.filled == self.sizes[self.k]:
+            a, b = self.bounds[self.k]
+            src = self.source
+            table = src._action_table(
+                self._buffer[: self.sizes[self.k]], src._ids[a:b], np.arange(a, b)
+            )
+            self.start += self.sizes[self.k]
+            self.k, self.filled = self.k + 1, 0
+            if self.pending:
+                self._buffer = self._buffer_for(self.k)
+            yield table
+
+    def place(self, rows: np.ndarray) -> Iterator[ActionTable]:
+        """Append ``rows`` (m, width) float64; yield the chunks they complete."""
+        done = 0
+        while done < rows.shape[0]:
+            take = min(self._room(str(self.source.root)), rows.shape[0] - done)
+            self._buffer[self.filled : self.filled + take] = rows[done : done + take]
+            done += take
+            yield from self.advance(take)
+
+    def place_arrow(self, column, key: str, where: str) -> Iterator[ActionTable]:
+        """Append the rows of an arrow action column, converted into the buffer in place."""
+        pa, _, _, _ = _pa()
+        done, n = 0, len(column)
+        while done < n:
+            take = min(self._room(where), n - done)
+            out = self._buffer[self.filled : self.filled + take]
+            piece = pa.chunked_array([column.slice(done, take)])
+            values = _to_matrix(piece, key, self.width, where, out=out)
+            if not np.shares_memory(values, out):
+                out[...] = values
+            done += take
+            yield from self.advance(take)
+
+    def rewind(self, row: int) -> int:
+        """Write again from stream row ``row``: the current chunk's rows from there on are
+        dropped; returns how many rows from ``row`` on were handed out already."""
+        if row >= self.start:
+            self.filled = row - self.start
+            return 0
+        self.filled = 0
+        return self.start - row
 
 
 def _global_from(meta, ids: np.ndarray, lengths: np.ndarray, order: np.ndarray, where: str):

@@ -4,6 +4,8 @@ Layout: ``dataset_info.json`` (splits, shard lengths), ``features.json`` (the fe
 and ``<name>-<split>.tfrecord-<i>-of-<n>`` shards; each record is one episode whose
 ``steps`` (a ``tfds.features.Dataset``) hold ``action``, ``observation/...``, ``is_first``,
 ``is_last``, ``is_terminal``... and whose ``episode_metadata`` holds per-episode fields.
+:func:`find_builder_dir` also accepts a TFDS ``data_dir`` holding one builder
+(``<name>/[<config>/]<version>``) or a dataset's name folder with one version.
 
 Reading: TensorFlow Datasets interprets the directory (feature spec, splits, shard files);
 the records are read in Python, both TFRecord checksums (CRC-32C) verified, parsed with
@@ -17,23 +19,37 @@ Keys are ``/``-separated paths into the feature spec: the action key defaults to
 ``steps/action``; several keys separated by commas are concatenated (e.g. RT-1's
 ``steps/action/world_vector,steps/action/rotation_delta,steps/action/gripper_closedness_action``).
 
-Episode identity: by default the record's position in the split, counting shards in order
-(the order ``builder.as_dataset(shuffle_files=False)`` yields; TFDS's ``tfds_id``
-``<shard file>__<position>`` names the same record), which is stable as long as the
-files are. With ``episode_key`` (e.g. ``episode_metadata/episode_id``) an integer
-metadata field is the id instead. Episodes are returned in ascending id order and
-``global_from`` counts frames in that order.
+Episode identity (:meth:`RLDSSource.identity`, recorded in the cache):
+
+* default, ``tfds_id``: the record, named by TFDS's ``tfds_id`` ``<shard file>__<record>``
+  (what ``tfds.ReadConfig(add_tfds_id=True)`` adds); the episode id is the record's
+  position counting the shards in file order. This is *not* the order in which
+  ``as_dataset`` yields episodes (TFDS interleaves 16 files in blocks of 16 records even
+  with ``shuffle_files=False``): a trajectory must be matched by its ``tfds_id``.
+* ``episode_key``: one or more (comma-separated) scalar fields, episode-level
+  (``episode_metadata/file_path``) or per step (``steps/...``, which must be constant over
+  the episode). A single integer field gives the ids itself; any string field, or several
+  fields (joined by ``|``), gives string keys: the ids are their ranks in sorted order and
+  the cache stores the keys (``Cache.episode_keys``). A key that names two episodes is an
+  error naming both records.
+
+Episodes are returned in ascending id order and ``global_from`` counts frames in that order.
 
 Step flags: ``is_first`` must be set on step 0 only, ``is_last`` on the final step only and
 ``is_terminal`` nowhere but the final step; a record that breaks this is an error naming
 the episode, its shard and the step. Every step is kept (frame t is step t, the index a
-tf.data trajectory pipeline sees). Default gripper dim: the last action dim (Open
-X-Embodiment's convention). Task: the first step's ``language_instruction`` when the spec
-has one. fps: RLDS declares none (None).
+tf.data trajectory pipeline sees). Default gripper dims: the dims of action keys whose name
+contains ``gripper``; else the last dim of ``steps/action`` (Open X-Embodiment's
+convention) or of the only key; none otherwise (``gripper_dims=()`` asks for none). Task:
+the first step's ``language_instruction`` (or RT-1's
+``observation/natural_language_instruction``) when the spec has one. fps: RLDS declares
+none (None).
 """
 
 from __future__ import annotations
 
+import base64
+import hashlib
 import logging
 import os
 import struct
@@ -62,10 +78,14 @@ from .base import (
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["RLDSSource", "is_rlds_dir"]
+__all__ = ["RLDSSource", "find_builder_dir", "is_rlds_dir"]
 
 _FLAGS = ("is_first", "is_last", "is_terminal")
-_TASK_KEY = "steps/language_instruction"
+_TASK_KEYS = (
+    "steps/language_instruction",
+    "steps/observation/natural_language_instruction",  # RT-1 / fractal
+    "steps/observation/language_instruction",
+)
 _RECORD_HEADER = 12  # uint64 length + uint32 masked CRC of the length
 _RECORD_FOOTER = 4  # uint32 masked CRC of the data
 
@@ -136,13 +156,42 @@ def is_rlds_dir(path: str | Path) -> bool:
     return (path / "dataset_info.json").is_file() and (path / "features.json").is_file()
 
 
+def find_builder_dir(path: str | Path) -> Path | None:
+    """The TFDS builder directory ``path`` names: itself, or the only one below it.
+
+    Accepts a builder directory, a dataset's name folder (``<name>/<version>``), a config
+    folder and a TFDS ``data_dir`` holding one builder (``<name>/[<config>/]<version>``).
+    None when there is none; SourceError listing them when there are several.
+    """
+    path = Path(path)
+    if is_rlds_dir(path):
+        return path
+    if not path.is_dir():
+        return None
+    found: list[Path] = []
+    for depth in ("*", "*/*", "*/*/*"):
+        found += [p.parent for p in sorted(path.glob(f"{depth}/dataset_info.json"))]
+        found = [p for p in found if is_rlds_dir(p)]
+        if found:
+            break
+    if len(found) > 1:
+        shown = ", ".join(str(p.relative_to(path)) for p in found[:10])
+        raise SourceError(
+            f"{path} holds {len(found)} RLDS builder directories ({shown}"
+            f"{', ...' if len(found) > 10 else ''}); pass one of them (e.g. {found[-1]})"
+        )
+    return found[0] if found else None
+
+
 @dataclass(frozen=True)
 class _Scan:
     """What one pass over the split's records found, in storage order (R records)."""
 
     ids: np.ndarray  # (R,) int64 episode ids
+    keys: list[bytes] | None  # (R,) string keys (string identity), else None
     lengths: np.ndarray  # (R,) int64
     shard: np.ndarray  # (R,) int64 shard number
+    position: np.ndarray  # (R,) int64 record number within its shard
     offset: np.ndarray  # (R,) int64 byte offset of the record in its shard
     terminal: np.ndarray  # (R,) bool: is_terminal on the last step
     tasks: list[str | None]
@@ -185,7 +234,11 @@ def _choose_split(root: Path, splits: dict, split: str | None) -> str:
 
 
 class RLDSSource(TrajectorySource):
-    """Episodes of one split of an RLDS / TFDS builder directory."""
+    """Episodes of one split of an RLDS / TFDS builder directory.
+
+    ``gripper_dims``: None for the default (see the module), ``()`` for none.
+    ``episode_key``: None (TFDS ids) or comma-separated scalar fields (see the module).
+    """
 
     format = "rlds"
 
@@ -199,9 +252,11 @@ class RLDSSource(TrajectorySource):
         split: str | None = None,
         episode_key: str | None = None,
     ) -> None:
-        self.root = Path(root)
+        found = find_builder_dir(root)
+        self.root = Path(root) if found is None else found
         self.builder = _open_builder(self.root)
         self.features = self.builder.info.features
+        self.dataset_name = str(self.builder.info.name)
         splits = dict(self.builder.info.splits)
         split = _choose_split(self.root, splits, split)
         self.split = split
@@ -221,29 +276,50 @@ class RLDSSource(TrajectorySource):
             raise ValueError(f"{self.root}: empty action key {action_key!r}")
         widths = [self._numeric_step_key(k, "action key") for k in self._action_keys]
         self.action_dim = int(sum(widths))
+        self.action_names = _dim_names(self._action_keys, widths)
         self.state_keys = tuple(state_keys)
         for k in self.state_keys:
             self._numeric_step_key(k, "state key")
-        self.episode_key = episode_key
-        if episode_key is not None:
-            self._check_episode_key(episode_key)
+        self.episode_key = None
+        self._key_fields: tuple[str, ...] = ()
+        self._key_kind = "tfds_id"
+        if episode_key is not None and str(episode_key).strip():
+            self._key_fields = tuple(k.strip() for k in str(episode_key).split(",") if k.strip())
+            self.episode_key = ",".join(self._key_fields)
+            kinds = [self._check_episode_key(k) for k in self._key_fields]
+            single_int = len(kinds) == 1 and kinds[0] == "integer"
+            self._key_kind = "integer" if single_int else "string"
+        self._task_key = next((k for k in _TASK_KEYS if k in self._leaves), None)
         self.camera_keys = tuple(
             k for k, f in self._leaves.items() if _is_image(f) and k.startswith("steps/")
         )
         self.fps = None
-        self.action_names = None
-        dims = -1 if gripper_dims is None else gripper_dims
-        self.gripper_dims = normalize_gripper_dims(dims, self.action_dim, str(self.root))
+        self.gripper_dims = self._gripper_dims(gripper_dims, widths)
         self._scan_lock = threading.Lock()
         self._scan: _Scan | None = None
 
     # ---- the feature spec
 
+    def _available(self) -> str:
+        """The spec's keys for messages, sorted."""
+        return ", ".join(sorted(self._leaves))
+
     def _feature(self, key: str, what: str):
         if key not in self._leaves:
+            inside = sorted(k for k in self._leaves if k.startswith(key + "/"))
+            if inside:
+                parts = ", ".join(f"{k} {_describe(self._leaves[k])}" for k in inside)
+                numeric = [k for k in inside if _is_numeric(self._leaves[k])]
+                example = ",".join(_conventional_order(numeric))
+                hint = f"; e.g. --action-key {example}" if what == "action key" and example else ""
+                raise SourceKeyError(
+                    f"{self.root}: {what} {key!r} is a dict of {len(inside)} fields ({parts}); "
+                    "name the fields to use, separated by commas (they are concatenated in "
+                    f"that order){hint}"
+                )
             raise SourceKeyError(
                 f"{self.root}: {what} {key!r} is not in features.json; available keys: "
-                f"{', '.join(self._leaves)}"
+                f"{self._available()}"
             )
         return self._leaves[key]
 
@@ -265,15 +341,44 @@ class RLDSSource(TrajectorySource):
             )
         return int(np.prod(shape)) if shape else 1
 
-    def _check_episode_key(self, key: str) -> None:
+    def _check_episode_key(self, key: str) -> str:
+        """``integer`` or ``string``: the kind of one episode-key field (scalar, episode-level
+        or per step); SourceError otherwise."""
         feature = self._feature(key, "episode key")
         dtype = np.dtype(getattr(feature, "np_dtype", object))
-        if key.startswith("steps/") or tuple(feature.shape) != () or dtype.kind not in "iu":
+        ok = not _is_image(feature) and tuple(feature.shape) == () and dtype.kind in "iuOSU"
+        if not ok:
             raise SourceError(
-                f"{self.root}: episode key {key!r} must be a scalar integer episode-level "
-                f"field (e.g. episode_metadata/episode_id); it is {type(feature).__name__} "
+                f"{self.root}: episode key {key!r} must be a scalar integer or text field, "
+                "episode-level (e.g. episode_metadata/file_path, episode_metadata/episode_id) "
+                f"or per step (constant over each episode); it is {type(feature).__name__} "
                 f"{dtype} shape {tuple(feature.shape)}"
             )
+        return "integer" if dtype.kind in "iu" else "string"
+
+    def _gripper_dims(self, dims, widths: Sequence[int]) -> tuple[int, ...] | None:
+        if dims is not None:
+            return normalize_gripper_dims(dims, self.action_dim, str(self.root))
+        starts = np.concatenate([[0], np.cumsum(widths)]).astype(int)
+        named = [
+            d
+            for k, key in enumerate(self._action_keys)
+            if "gripper" in key.rsplit("/", 1)[-1].lower()
+            for d in range(int(starts[k]), int(starts[k + 1]))
+        ]
+        if named:
+            return tuple(named)
+        if "steps/action" in self._action_keys:  # Open X-Embodiment: its last dim
+            return (int(starts[self._action_keys.index("steps/action") + 1]) - 1,)
+        if len(self._action_keys) == 1:
+            return (self.action_dim - 1,)
+        logger.warning(
+            "%s: none of the action keys %s names a gripper: no gripper dims (pass "
+            "gripper_dims / --gripper-dims to name them)",
+            self.root,
+            self.action_key,
+        )
+        return None
 
     # ---- reading records
 
@@ -364,26 +469,55 @@ class RLDSSource(TrajectorySource):
                 self._scan = self._scan_records()
             return self._scan
 
+    def _key_value(self, parsed: dict, n: int, where: str) -> int | bytes:
+        """The episode's key: an int (integer identity) or bytes (fields joined by ``|``);
+        a per-step field must hold one value on every step."""
+        parts: list[int | bytes] = []
+        for key in self._key_fields:
+            value = np.asarray(parsed[key])
+            if key.startswith("steps/"):
+                if value.shape[0] != n:
+                    raise SourceError(f"{where}: {key!r} has {value.shape[0]} steps, not {n}")
+                changed = np.flatnonzero(value != value[0])
+                if changed.size:
+                    raise SourceError(
+                        f"{where}: episode key {key!r} changes within the episode (step 0 "
+                        f"has {value[0]!r}, step {int(changed[0])} {value[changed[0]]!r}); "
+                        "a per-step episode key must be constant over the episode"
+                    )
+                value = value[0]
+            item = value.item() if isinstance(value, np.ndarray) else value
+            parts.append(item if isinstance(item, bytes) else int(item))
+        if self._key_kind == "integer":
+            return int(parts[0])
+        text = b"|".join(p if isinstance(p, bytes) else str(p).encode() for p in parts)
+        if b"\x00" in text:
+            raise SourceError(f"{where}: episode key {self.episode_key!r} holds a NUL byte")
+        return text
+
     def _scan_records(self) -> _Scan:
         keys = [*self._action_keys, *self.state_keys]
         flags = [f"steps/{f}" for f in _FLAGS if f"steps/{f}" in self._leaves]
-        task = [_TASK_KEY] if _TASK_KEY in self._leaves else []
-        ep_key = [self.episode_key] if self.episode_key else []
-        read = list(dict.fromkeys([*keys, *flags, *task, *ep_key]))
-        ids: list[int] = []
+        task = [self._task_key] if self._task_key else []
+        read = list(dict.fromkeys([*keys, *flags, *task, *self._key_fields]))
+        key_values: list[int | bytes] = []
         lengths: list[int] = []
         shard: list[int] = []
+        position: list[int] = []
         offset: list[int] = []
         terminal: list[bool] = []
         tasks: list[str | None] = []
         actions: list[np.ndarray] = []
         states: dict[str, list[np.ndarray]] = {k: [] for k in self.state_keys}
         for s, pos, off, parsed in self._records(read):
-            record = len(ids)
-            ep = int(parsed[self.episode_key]) if self.episode_key else record
-            where = f"episode {ep} ({self.shards[s].name}, record {pos})"
+            where = f"{self.shards[s].name}, record {pos}"
             parts = [np.asarray(parsed[k]).reshape(len(parsed[k]), -1) for k in self._action_keys]
             n = parts[0].shape[0]
+            key = self._key_value(parsed, n, f"RLDS {where}") if self._key_fields else len(lengths)
+            if isinstance(key, int):
+                where = f"episode {key} ({where})"
+            else:
+                where = f"episode {key.decode('utf-8', 'replace')!r} ({where})"
             for k, p in zip(self._action_keys, parts, strict=True):
                 if p.shape[0] != n:
                     raise SourceError(f"{where}: {k!r} has {p.shape[0]} steps, expected {n}")
@@ -401,35 +535,68 @@ class RLDSSource(TrajectorySource):
                     raise SourceError(f"{where}: state {k!r} has {value.shape[0]} steps, not {n}")
                 states[k].append(value)
             text = None
-            if task and len(parsed[_TASK_KEY]):
-                text = parsed[_TASK_KEY][0].decode("utf-8", "replace") or None
-            ids.append(ep)
+            if task and len(parsed[self._task_key]):
+                text = parsed[self._task_key][0].decode("utf-8", "replace") or None
+            key_values.append(key)
             lengths.append(n)
             shard.append(s)
+            position.append(pos)
             offset.append(off)
             terminal.append(is_terminal)
             tasks.append(text)
             actions.append(action)
-        if not ids:
+        if not lengths:
             raise SourceError(f"{self.root}: split {self.split!r} has zero episodes")
-        ids_arr = np.asarray(ids, dtype=np.int64)
-        if self.episode_key and np.unique(ids_arr).size != ids_arr.size:
-            values, counts = np.unique(ids_arr, return_counts=True)
-            dup = int(values[np.argmax(counts > 1)])
-            raise SourceError(
-                f"{self.root}: episode key {self.episode_key!r} is not unique: episode id "
-                f"{dup} appears {int(counts.max())} times"
-            )
+        shard_arr = np.asarray(shard, dtype=np.int64)
+        position_arr = np.asarray(position, dtype=np.int64)
+        string_keys = None
+        ids: np.ndarray
+        if self._key_kind == "string":
+            string_keys = [k for k in key_values if isinstance(k, bytes)]
+            order = sorted(range(len(string_keys)), key=string_keys.__getitem__)
+            ids = np.empty(len(order), dtype=np.int64)
+            ids[np.asarray(order, dtype=np.int64)] = np.arange(len(order), dtype=np.int64)
+            sorted_keys = [string_keys[r] for r in order]
+            self._refuse_duplicates(sorted_keys, order, shard_arr, position_arr)
+        else:
+            ids = np.asarray(key_values, dtype=np.int64)
+            if self._key_kind == "integer":
+                order = np.argsort(ids, kind="stable").tolist()
+                self._refuse_duplicates(ids[order].tolist(), order, shard_arr, position_arr)
         return _Scan(
-            ids=ids_arr,
+            ids=ids,
+            keys=string_keys,
             lengths=np.asarray(lengths, dtype=np.int64),
-            shard=np.asarray(shard, dtype=np.int64),
+            shard=shard_arr,
+            position=position_arr,
             offset=np.asarray(offset, dtype=np.int64),
             terminal=np.asarray(terminal, dtype=bool),
             tasks=tasks,
             actions=actions,
             states=states,
         )
+
+    def _refuse_duplicates(self, values: list, order: list, shard, position) -> None:
+        """SourceError naming the first key (of the sorted ``values``) two records share."""
+        for i in range(1, len(values)):
+            if values[i] == values[i - 1]:
+                a, b = order[i - 1], order[i]
+                value = values[i]
+                shown = value.decode("utf-8", "replace") if isinstance(value, bytes) else value
+                count = values.count(value)
+                hint = ""
+                if "episode_metadata/episode_id" in self._leaves and len(self._key_fields) == 1:
+                    hint = (
+                        f" (combine fields, e.g. --episode-key {self.episode_key},"
+                        "episode_metadata/episode_id)"
+                    )
+                raise SourceError(
+                    f"{self.root}: episode key {self.episode_key!r} is not unique in split "
+                    f"{self.split!r}: {shown!r} names {count} episodes "
+                    f"({self.shards[int(shard[a])].name} record {int(position[a])} and "
+                    f"{self.shards[int(shard[b])].name} record {int(position[b])}); an "
+                    f"episode key must name one episode{hint}"
+                )
 
     def _check_flags(self, parsed: dict, n: int, where: str) -> bool:
         """Validate is_first / is_last / is_terminal of one episode; whether it terminates."""
@@ -526,42 +693,76 @@ class RLDSSource(TrajectorySource):
                 states=states,
             )
 
-    # ---- RLDS specifics
+    # ---- identity
+
+    def identity(self) -> dict:
+        """What identifies an episode, as the cache records it (JSON-able).
+
+        ``{"key": "tfds_id" | the episode key, "kind": "tfds_id" | "integer" | "string",
+        "fields": [...], "shards": [[file name, records], ...], "values_zlib": ...}``:
+        ``shards`` for ``tfds_id`` (the TFDS ids of the split follow from them),
+        ``values_zlib`` for string keys (:func:`encode_keys` of :meth:`episode_keys`).
+        """
+        out: dict = {
+            "key": self.episode_key or "tfds_id",
+            "kind": self._key_kind,
+            "fields": list(self._key_fields),
+        }
+        if self._key_kind == "tfds_id":
+            out["shards"] = [
+                [p.name, int(n)] for p, n in zip(self.shards, self.shard_lengths, strict=True)
+            ]
+        keys = self.episode_keys()
+        if keys is not None:
+            out["values_zlib"] = encode_keys(keys.tolist())
+        return out
+
+    def identity_details(self) -> dict:
+        """The identity's part of the fingerprint: split, key and (string keys) a digest of
+        the keys, so a cache of another split or key never matches."""
+        out = {"split": self.split, "episode_key": self.episode_key or "tfds_id"}
+        keys = self.episode_keys()
+        if keys is not None:
+            out["episode_keys_sha"] = keys_digest(keys.tolist())
+        return out
+
+    def episode_keys(self) -> np.ndarray | None:
+        """``(E,)`` bytes (``|S<w>``): the string key of each episode in ascending id order
+        (sorted, unique); None unless the identity is ``string``."""
+        scan = self._scanned()
+        if scan.keys is None:
+            return None
+        keys = [scan.keys[r] for r in self._order()]
+        return np.asarray(keys, dtype=f"S{max(1, max(len(k) for k in keys))}")
 
     def locate(self, episode_index: int) -> tuple[int, int, int]:
         """``(shard number, position in the shard, byte offset)`` of an episode's record."""
         scan = self._scanned()
-        hit = np.flatnonzero(scan.ids == int(episode_index))
+        r = self._record(episode_index)
+        return int(scan.shard[r]), int(scan.position[r]), int(scan.offset[r])
+
+    def _record(self, episode_index: int) -> int:
+        hit = np.flatnonzero(self._scanned().ids == int(episode_index))
         if hit.size == 0:
             raise SourceKeyError(f"{self.root}: no episode {episode_index} in split {self.split!r}")
-        r = int(hit[0])
-        start = int(np.searchsorted(np.cumsum(self.shard_lengths), r, side="right"))
-        position = r - int(sum(self.shard_lengths[:start]))
-        return int(scan.shard[r]), position, int(scan.offset[r])
+        return int(hit[0])
 
     def tfds_ids(self) -> dict[str, int]:
         """TFDS's ``tfds_id`` of every record (``<shard file>__<position>``) -> episode id."""
         scan = self._scanned()
-        out = {}
-        r = 0
-        for s, path in enumerate(self.shards):
-            for pos in range(self.shard_lengths[s]):
-                out[f"{path.name}__{pos}"] = int(scan.ids[r])
-                r += 1
-        return out
+        return {
+            f"{self.shards[int(s)].name}__{int(p)}": int(e)
+            for s, p, e in zip(scan.shard, scan.position, scan.ids, strict=True)
+        }
 
     def is_terminal(self, episode_index: int) -> bool:
         """Whether the episode ends in a terminal state (``is_terminal`` on its last step)."""
-        scan = self._scanned()
-        hit = np.flatnonzero(scan.ids == int(episode_index))
-        if hit.size == 0:
-            raise SourceKeyError(f"{self.root}: no episode {episode_index} in split {self.split!r}")
-        return bool(scan.terminal[int(hit[0])])
+        return bool(self._scanned().terminal[self._record(episode_index)])
 
     def describe(self) -> dict:
         """A JSON-able summary: name, split, shards, keys."""
         return {
-            "name": self.builder.info.name,
+            "name": self.dataset_name,
             "version": str(self.builder.info.version),
             "split": self.split,
             "shards": [p.name for p in self.shards],
@@ -601,3 +802,75 @@ def _leaf_features(features: Any, prefix: str = "") -> dict[str, Any]:
         return out
     out[prefix.rstrip("/")] = features
     return out
+
+
+def _is_numeric(feature: Any) -> bool:
+    dtype = getattr(feature, "np_dtype", None)
+    return not _is_image(feature) and dtype is not None and np.dtype(dtype).kind in "biuf"
+
+
+def _describe(feature: Any) -> str:
+    """``float32 (3,)``: a leaf's dtype and shape for messages."""
+    if _is_image(feature):
+        return "image"
+    dtype = np.dtype(getattr(feature, "np_dtype", object))
+    return f"{'text' if dtype.kind == 'O' else dtype} {tuple(getattr(feature, 'shape', ()))}"
+
+
+def _dim_names(keys: Sequence[str], widths: Sequence[int]) -> tuple[str, ...]:
+    """One label per action dim: the key, with ``[i]`` for vector keys."""
+    names: list[str] = []
+    for key, width in zip(keys, widths, strict=True):
+        short = key[len("steps/") :] if key.startswith("steps/") else key
+        names += [short] if width == 1 else [f"{short}[{i}]" for i in range(width)]
+    return tuple(names)
+
+
+def keys_digest(keys: Sequence[bytes]) -> str:
+    """The fingerprint's digest of string episode keys (in id order)."""
+    return hashlib.blake2b(b"\x00".join(keys), digest_size=20).hexdigest()
+
+
+def encode_keys(keys: Sequence[bytes]) -> str:
+    """String episode keys as the manifest stores them: NUL-joined, zlib, base64 text
+    (paths share long prefixes: a few bytes per key)."""
+    return base64.b64encode(zlib.compress(b"\x00".join(keys), 9)).decode("ascii")
+
+
+def decode_keys(text: str, count: int, digest: str | None, where: str) -> list[bytes]:
+    """Inverse of :func:`encode_keys`, checked: ``count`` sorted unique keys whose
+    :func:`keys_digest` is ``digest``; ValueError naming ``where`` otherwise."""
+    try:
+        keys = zlib.decompress(base64.b64decode(text.encode("ascii"), validate=True)).split(b"\x00")
+    except (ValueError, zlib.error) as exc:
+        raise ValueError(f"{where}: the stored episode keys cannot be read ({exc})") from None
+    if len(keys) != count or any(a >= b for a, b in zip(keys, keys[1:], strict=False)):
+        raise ValueError(
+            f"{where}: the stored episode keys are {len(keys)} values, expected {count} "
+            "sorted unique ones (a damaged manifest)"
+        )
+    if digest is not None and keys_digest(keys) != digest:
+        raise ValueError(f"{where}: the stored episode keys do not match the fingerprint")
+    return keys
+
+
+def _conventional_order(keys: Sequence[str]) -> list[str]:
+    """Action fields in the usual order of a flat action (translation, rotation, gripper,
+    the rest), episode-termination flags left out: the example an error message gives."""
+
+    def rank(key: str) -> int:
+        name = key.rsplit("/", 1)[-1].lower()
+        for i, words in enumerate(_ACTION_ORDER):
+            if any(w in name for w in words):
+                return i
+        return len(_ACTION_ORDER)
+
+    kept = [k for k in keys if "terminate" not in k.rsplit("/", 1)[-1].lower()] or list(keys)
+    return sorted(kept, key=lambda k: (rank(k), k))
+
+
+_ACTION_ORDER = (
+    ("world_vector", "translation", "position", "xyz", "delta_pos"),
+    ("rotation", "orientation", "rot", "euler", "quat"),
+    ("gripper",),
+)

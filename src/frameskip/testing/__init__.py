@@ -6,7 +6,8 @@ except the ``frameskip demo`` command.
 * :mod:`frameskip.testing.datasets` — LeRobot v3.0 / v2.1 and robomimic HDF5 writers, and a
   LeRobot dataset with a camera made by the real ``lerobot`` package.
 * :mod:`frameskip.testing.environment` — ``offline_hub_env``: the Hugging Face / LeRobot
-  cache variables of an offline run.
+  cache variables of an offline run; ``without_modules_env``: a subprocess in which chosen
+  packages look uninstalled.
 * :mod:`frameskip.testing.items` — ``assert_same_item``: two dataset items equal key for
   key and tensor for tensor.
 * :mod:`frameskip.testing.rlds` — an RLDS dataset written by the real TFDS writer (import it

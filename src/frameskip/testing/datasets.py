@@ -274,13 +274,8 @@ def make_lerobot_demo_dataset(
     exist (or be an empty directory). Needs
     ``pip install 'frameskip[lerobot]'`` (Python >= 3.12); works offline.
     """
-    try:
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    except ImportError as exc:
-        raise ImportError(
-            "make_lerobot_demo_dataset needs the lerobot package (Python >= 3.12): "
-            "pip install 'frameskip[lerobot]'"
-        ) from exc
+    purpose = "make_lerobot_demo_dataset (Python >= 3.12)"
+    LeRobotDataset = require("lerobot.datasets.lerobot_dataset", "lerobot", purpose).LeRobotDataset
     root = Path(root)
     if root.exists():
         if root.is_dir() and not any(root.iterdir()):
@@ -341,7 +336,7 @@ def make_lerobot_demo_dataset(
 
 def _pa():
     names = ("pyarrow", "pyarrow.parquet")
-    return tuple(require(name, "data", "the parquet writers") for name in names)
+    return tuple(require(name, None, "the parquet writers") for name in names)
 
 
 def _episode_parts(item: Any, i: int) -> tuple[np.ndarray, np.ndarray | None, str]:
@@ -704,10 +699,7 @@ def write_robomimic_hdf5(
     ``language_instruction`` adds LIBERO's ``problem_info`` attribute; ``image_size``
     > 0 adds an ``obs/agentview_image`` (T, S, S, 3) uint8 camera.
     """
-    try:
-        import h5py
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError("write_robomimic_hdf5 needs h5py: pip install 'frameskip[data]'") from exc
+    h5py = require("h5py", "data", "write_robomimic_hdf5")
     path = Path(path)
     parts = _collect(trajectories)
     ids = list(range(len(parts))) if demo_ids is None else [int(i) for i in demo_ids]

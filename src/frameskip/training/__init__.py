@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import importlib
 
+from frameskip.extras import missing_extra
+
 _EXPORTS = {
     "EpisodeLayout": "frameskip.training.dataset",
     "FrameSkipConcatDataset": "frameskip.training.dataset",
@@ -23,7 +25,14 @@ _EXPORTS = {
 
 def __getattr__(name: str):
     if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
+        try:
+            module = importlib.import_module(_EXPORTS[name])
+        except ImportError as err:  # torch missing: say which extra brings it
+            missing = missing_extra(err, f"frameskip.training.{name}")
+            if missing is None:
+                raise
+            raise missing from err
+        return getattr(module, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

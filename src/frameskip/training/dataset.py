@@ -26,6 +26,7 @@ Episode boundaries come from the base through a small protocol, checked in this 
 from __future__ import annotations
 
 import bisect
+import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, cast
@@ -157,6 +158,12 @@ class FrameSkipDataset(torch.utils.data.Dataset):
     ``__getitems__`` loads a whole batch (what ``torch.utils.data`` calls with a batch
     sampler): one vectorised remap, then the base's own ``__getitems__`` when it has one.
     A base whose items are not dicts gives ``(item, metadata)`` with metadata on.
+
+    Before a process (the main one, or each DataLoader worker) serves its first item, the
+    cache's and the store's files are checked to be the very files that were verified,
+    unchanged (:meth:`frameskip.Cache.check_unchanged`); a cache a worker could not reopen
+    (rebuilt or changed since it was pickled) is refused there too. The error names the
+    file and what changed, and a DataLoader re-raises it in the main process.
     """
 
     def __init__(
@@ -195,6 +202,15 @@ class FrameSkipDataset(torch.utils.data.Dataset):
             from frameskip.framestore import StoreServer
 
             self.store = StoreServer(frames, base, self.cache)
+        self._checked_in: int | None = None  # the process whose first item checked the files
+
+    def check_files(self) -> None:
+        """Raise CacheError / StoreError unless the cache's (and frame store's) files are the
+        files they verified, unchanged; done once per process before its first item."""
+        self.cache.check_unchanged()
+        if self.store is not None:
+            self.store.store.check_unchanged()
+        self._checked_in = os.getpid()
 
     # -- validation ---------------------------------------------------------------------------
     def _match_cache(self, verify: bool) -> np.ndarray:
@@ -220,8 +236,11 @@ class FrameSkipDataset(torch.utils.data.Dataset):
         if verify and root is not None and hasattr(self.base, "meta"):
             from frameskip.sources import open_source
 
-            action_key = cache.manifest["dataset"].get("action_key") or "action"
-            cache.check_compatible(source=open_source(root, action_key=action_key))
+            recorded = cache.manifest["dataset"]
+            kw = {"action_key": recorded.get("action_key") or "action"}
+            if recorded.get("subset"):  # a cache of some episodes: fingerprint those alone
+                kw["episodes"] = cache.episodes.tolist()
+            cache.check_compatible(source=open_source(root, **kw))
         return rows
 
     def check_ratios(self, ratios: Iterable[float]) -> None:
@@ -342,6 +361,8 @@ class FrameSkipDataset(torch.utils.data.Dataset):
         return self._length
 
     def __getitem__(self, item):
+        if self._checked_in != os.getpid():
+            self.check_files()
         index, ratio = self._split(item)
         if isinstance(index, slice):
             positions = range(*index.indices(self._length))
@@ -361,6 +382,8 @@ class FrameSkipDataset(torch.utils.data.Dataset):
 
     def __getitems__(self, items: Sequence) -> list:
         """Items of a whole batch (``int``s or ``(index, ratio)`` pairs), in order."""
+        if self._checked_in != os.getpid():
+            self.check_files()
         pairs = [self._split(item) for item in items]
         positions = np.fromiter((self._position(i) for i, _ in pairs), np.int64, len(pairs))
         ratios = [self.resolve_ratio(r) for _, r in pairs]
@@ -418,6 +441,7 @@ class FrameSkipDataset(torch.utils.data.Dataset):
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         state["_kept"] = {}  # recomputed lazily in the worker from the memory-mapped cache
+        state["_checked_in"] = None  # the receiving process checks before its first item
         return state
 
     def __setstate__(self, state: dict) -> None:

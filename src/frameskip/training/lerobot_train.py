@@ -7,41 +7,151 @@ wrapped so that each element carries its batch's ratio; the DataLoader's own bat
 ``cfg.batch_size`` re-forms exactly those batches). LeRobot's resume (``--resume``) keeps
 working: its sampler state maps to the same batch count, hence the same ratios.
 
+Without ``--frameskip.cache`` the training dataset itself is scored: the one LeRobot
+builds from ``--dataset.repo_id`` / ``--dataset.root`` / ``--dataset.revision``, restricted
+to the episodes it selects (``--dataset.episodes``, less those ``--dataset.eval_split``
+holds out), into its default cache (:func:`training_cache`), or a matching cache there is
+reused. LeRobot builds the datasets on its main process first while the other processes
+wait at its barrier, then on the others; the cache's file lock makes a process that finds
+a build under way wait for it and load it (so ranks that do not share the main process's
+cache folder, e.g. on another node, build the same cache themselves).
+
 Command line (the ``--frameskip.*`` flags are ours, everything else goes to lerobot-train)::
 
-    frameskip-lerobot-train --frameskip.cache=CACHE [--frameskip.warmup_steps=5000]
-        [--frameskip.pruned_ratio=0.2] [--frameskip.pruned_batches=5]
-        [--frameskip.full_batches=1] --dataset.repo_id=... --policy.type=act ...
+    frameskip-lerobot-train [--frameskip.cache=CACHE | --frameskip.preset=full]
+        [--frameskip.ratio=0.2] [--frameskip.warmup_steps=5000]
+        [--frameskip.pruned_batches=5] [--frameskip.full_batches=1] [--frameskip.force=true]
+        --dataset.repo_id=... --policy.type=act ...
+
+``--frameskip.ratio`` is the schedule's ``pruned_ratio`` (either name may be used).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import sys
 from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
 
-from frameskip.cache import Cache
-from frameskip.training.dataset import FrameSkipDataset
-from frameskip.training.sampler import FrameSkipBatchSampler
+from frameskip.cache import DEFAULT_RATIOS, Cache
+from frameskip.cliutils import USER_ERRORS, error_message
+from frameskip.extras import missing_extra
 from frameskip.training.schedule import RatioSchedule
 
 FLAG = "--frameskip."
+PROGRAM = "frameskip-lerobot-train"
+
+logger = logging.getLogger(__name__)
 
 
-def install(cache: Cache | str, schedule: RatioSchedule) -> None:
-    """Patch ``lerobot.scripts.lerobot_train`` so its next ``train()`` runs through FrameSkip."""
+def training_cache(
+    dataset: Any,
+    schedule: RatioSchedule,
+    *,
+    preset: str = "full",
+    requested_root: str | os.PathLike | None = None,
+    force: bool = False,
+) -> Cache:
+    """The cache of a ``LeRobotDataset`` as it will be trained on: its folder (``dataset.root``,
+    where LeRobot found or fetched it) read for the episodes it selects
+    (``dataset.episodes``; None: all), scored with ``preset`` for the default ratios and the
+    schedule's, into the default cache location (``frameskip score`` uses the same one for
+    the whole dataset). A matching cache there is reused (a ratio it lacks is pruned from its
+    stored scores); one built for other data is refused unless ``force``. The manifest
+    records ``dataset.repo_id``, its revision and ``requested_root`` (``--dataset.root``)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from frameskip.sources import DatasetOrigin, open_source
+
+    if not isinstance(dataset, LeRobotDataset):
+        raise ValueError(
+            f"{PROGRAM} scores a map-style LeRobotDataset, got {type(dataset).__name__} "
+            "(streaming datasets are not supported; score a local copy and pass "
+            "--frameskip.cache)"
+        )
+    episodes = None if dataset.episodes is None else sorted({int(e) for e in dataset.episodes})
+    source = open_source(Path(dataset.root), episodes=episodes)
+    source.origin = DatasetOrigin(
+        dataset.repo_id,
+        dataset.revision,
+        None if requested_root is None else Path(requested_root),
+    )
+    ratios = sorted({*DEFAULT_RATIOS, *schedule.ratios})
+    selected = "all" if episodes is None else f"{len(episodes)} selected"
+    logger.info(
+        "FrameSkip: scoring %s (%s episodes, %d frames) with preset %s, or reusing its cache",
+        dataset.repo_id,
+        selected,
+        source.num_frames,
+        preset,
+    )
+    cache = Cache.build(source, config=preset, ratios=ratios, force=force)
+    logger.info("FrameSkip: cache %s (%s)", cache.path, cache.generation)
+    return cache
+
+
+def _is_main_process() -> bool:
+    """Rank 0 of the process group (accelerate starts one for several processes), else
+    ``$RANK`` == 0."""
+    import torch.distributed as dist
+
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank() == 0
+    return int(os.environ.get("RANK", "0")) == 0
+
+
+def _is_mismatch(err: BaseException) -> bool:
+    from frameskip.cache import CacheMismatchError
+
+    return isinstance(err, CacheMismatchError)
+
+
+def install(
+    cache: Cache | str | os.PathLike | None,
+    schedule: RatioSchedule,
+    *,
+    preset: str = "full",
+    force: bool = False,
+) -> None:
+    """Patch ``lerobot.scripts.lerobot_train`` so its next ``train()`` runs through FrameSkip.
+
+    ``cache``: the cache to train with; None scores the training dataset when LeRobot has
+    built it (:func:`training_cache` with ``preset`` and ``force``)."""
     import lerobot.scripts.lerobot_train as train_module
     from lerobot.datasets.sampler import EpisodeAwareSampler
 
-    cache = cache if isinstance(cache, Cache) else Cache.load(cache)
+    # torch, imported here so that a missing extra is one line, not an import-time traceback
+    from frameskip.training.dataset import FrameSkipDataset
+    from frameskip.training.sampler import FrameSkipBatchSampler
+
+    if cache is not None and not isinstance(cache, Cache):
+        cache = Cache.load(Path(cache))
     make_datasets = train_module.make_train_eval_datasets
     settings: dict = {}
 
     def make_train_eval_datasets(cfg):
         dataset, eval_dataset = make_datasets(cfg)
         settings["batch_size"] = cfg.batch_size
-        return FrameSkipDataset(dataset, cache, schedule=schedule), eval_dataset
+        if cache is not None:
+            return FrameSkipDataset(dataset, cache, schedule=schedule), eval_dataset
+        try:
+            built = training_cache(
+                dataset,
+                schedule,
+                preset=preset,
+                requested_root=cfg.dataset.root,
+                force=force and _is_main_process(),  # rebuilt once, then reused by the others
+            )
+        except USER_ERRORS as err:  # our own input errors: one line, as from the flags
+            hint = " (--frameskip.force=true rebuilds it)" if _is_mismatch(err) else ""
+            print(f"Error: {error_message(err)}{hint}", file=sys.stderr)
+            raise SystemExit(1) from None
+        # Built (or reused after its fingerprint matched) from this very dataset's files.
+        wrapped = FrameSkipDataset(dataset, built, schedule=schedule, verify=False)
+        return wrapped, eval_dataset
 
     class FrameSkipEpisodeSampler:
         """``EpisodeAwareSampler``'s constructor; yields ``(index, ratio)`` elements."""
@@ -93,27 +203,78 @@ def split_argv(argv: Sequence[str]) -> tuple[dict[str, str], list[str]]:
     return ours, rest
 
 
+_SCHEDULE_FLAGS = {
+    "warmup_steps": int,
+    "pruned_ratio": float,
+    "pruned_batches": int,
+    "full_batches": int,
+}
+_BUILD_FLAGS = ("preset", "force")
+
+
+def _flag_bool(name: str, value: str) -> bool:
+    text = value.strip().lower()
+    if text in ("true", "1", "yes"):
+        return True
+    if text in ("false", "0", "no"):
+        return False
+    raise ValueError(f"--frameskip.{name} must be true or false, got {value!r}")
+
+
+def parse_flags(ours: dict[str, str]) -> tuple[str | None, RatioSchedule, dict]:
+    """``--frameskip.*`` values -> (cache path or None, schedule, :func:`install` keywords).
+    SystemExit for an unknown or contradictory flag, ValueError for a bad value."""
+    valid = ("cache", "ratio", *_SCHEDULE_FLAGS, *_BUILD_FLAGS)
+    unknown = sorted(set(ours) - set(valid))
+    if unknown:
+        raise SystemExit(
+            f"unknown flags {unknown}; valid: " + ", ".join(f"--frameskip.{k}" for k in valid)
+        )
+    values = dict(ours)
+    if "ratio" in values:
+        ratio = values.pop("ratio")
+        if "pruned_ratio" in values and float(values["pruned_ratio"]) != float(ratio):
+            raise SystemExit(
+                "--frameskip.ratio and --frameskip.pruned_ratio name the same value; give one"
+            )
+        values["pruned_ratio"] = ratio
+    cache = values.get("cache")
+    given = [k for k in _BUILD_FLAGS if k in values]
+    if cache is not None and given:
+        raise SystemExit(
+            f"--frameskip.{given[0]} applies when the training dataset is scored, i.e. "
+            "without --frameskip.cache"
+        )
+    schedule = RatioSchedule(
+        **{k: cast(values[k]) for k, cast in _SCHEDULE_FLAGS.items() if k in values}
+    )
+    build: dict = {}
+    if "preset" in values:
+        from frameskip.config import preset
+
+        preset(values["preset"])  # an unknown name: ValueError listing the presets
+        build["preset"] = values["preset"]
+    if "force" in values:
+        build["force"] = _flag_bool("force", values["force"])
+    return cache, schedule, build
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     ours, rest = split_argv(argv)
-    if "cache" not in ours:
-        raise SystemExit("give the FrameSkip cache: --frameskip.cache=PATH (see `frameskip score`)")
-    fields = {
-        "warmup_steps": int,
-        "pruned_ratio": float,
-        "pruned_batches": int,
-        "full_batches": int,
-    }
-    unknown = sorted(set(ours) - {"cache", *fields})
-    if unknown:
-        raise SystemExit(
-            f"unknown flags {unknown}; valid: --frameskip.cache, "
-            + ", ".join(f"--frameskip.{k}" for k in fields)
-        )
-    schedule = RatioSchedule(**{k: cast(ours[k]) for k, cast in fields.items() if k in ours})
-    install(ours["cache"], schedule)
-    import lerobot.scripts.lerobot_train as train_module
-
+    try:
+        cache, schedule, build = parse_flags(ours)
+        install(cache, schedule, **build)
+        import lerobot.scripts.lerobot_train as train_module
+    except ImportError as err:  # a missing extra: one line, exit status 2 (as `frameskip`)
+        missing = missing_extra(err, f"`{PROGRAM}`")
+        if missing is None:
+            raise
+        print(f"Error: {missing}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except USER_ERRORS as err:  # a bad flag value or cache: one line, exit status 1
+        print(f"Error: {error_message(err)}", file=sys.stderr)
+        raise SystemExit(1) from None
     sys.argv = [sys.argv[0], *rest]
     train_module.main()
 

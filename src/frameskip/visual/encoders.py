@@ -17,6 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from frameskip.extras import require
 from frameskip.registry import Registry
 
 DEFAULT_DINOV2 = "facebook/dinov2-small"
@@ -82,8 +83,9 @@ class DinoV2Encoder(Encoder):
     name = "dinov2"
 
     def __init__(self, model: str | None = None, device: str | None = None, dtype=None) -> None:
-        import torch
-        from transformers import AutoImageProcessor, AutoModel
+        torch = require("torch", "vac", "the dinov2 VAC encoder")
+        transformers = require("transformers", "vac", "the dinov2 VAC encoder")
+        AutoImageProcessor, AutoModel = transformers.AutoImageProcessor, transformers.AutoModel
 
         self.model_id = model or DEFAULT_DINOV2
         try:

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from frameskip.extras import require
+
 
 class FrameError(Exception):
     """Frames of one episode could not be read; ``reason`` says why."""
@@ -127,7 +129,8 @@ class LeRobotFrames(FrameReader):
 
     def _read_images(self, episode: int, frames: np.ndarray) -> np.ndarray:
         import pyarrow.parquet as pq
-        from PIL import Image
+
+        Image = require("PIL.Image", "vac", "decoding stored images")
 
         files = self._data_files(episode)
         table = pq.read_table(
@@ -191,7 +194,7 @@ class RLDSFrames(FrameReader):
         self.camera = camera
 
     def read(self, episode: int, frames: Sequence[int] | np.ndarray) -> np.ndarray:
-        from PIL import Image
+        Image = require("PIL.Image", "vac", "decoding stored images")
 
         from frameskip.sources.base import SourceError
 
@@ -241,7 +244,7 @@ def decode_video(path: Path, timestamps: np.ndarray, fps: float, episode: int) -
     frame of it; decoding seeks to the nearest keyframe before a target that lies more than
     two seconds ahead. Raises FrameError for a missing, truncated or corrupt file.
     """
-    import av
+    av = require("av", "vac", "decoding video frames")
 
     if not path.is_file():
         raise FrameError(episode, f"video file {path} is missing")
