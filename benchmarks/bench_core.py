@@ -12,7 +12,7 @@ Then the default thread count against one thread, at the same size and at
 alternating rounds: the default must never be slower than one thread.
 
     python benchmarks/bench_core.py [--trajectories 2000] [--reference-trajectories 100]
-                                    [--rounds 7] [--repeats 3] [--large-factor 8]
+                                    [--rounds 7] [--repeats 3] [--large-factor 16]
 """
 
 from __future__ import annotations
@@ -151,7 +151,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=7, help="alternating library/reference")
     parser.add_argument("--repeats", type=int, default=3, help="library runs per round")
     parser.add_argument(
-        "--large-factor", type=int, default=8, help="the large size, in copies of the set"
+        "--large-factor", type=int, default=16, help="the large size, in copies of the set"
     )
     args = parser.parse_args()
 

@@ -83,9 +83,10 @@ CHUNK_FRAMES = 1 << 17
 
 
 THREAD_MIN_FRAMES = 1 << 21
-"""Frames each scoring thread must have before the default thread count adds it: below
-about 2 M frames per thread, handing work to a second thread cost more than it saved on
-two cores (``benchmarks/bench_core.py`` prints both)."""
+"""Frames each scoring thread must have before the default thread count adds it. Measured
+on two cores: below about 4 M frames a second thread gained or lost up to 40% depending on
+what else held the cores, from 7.5 M frames on it never lost (``benchmarks/bench_core.py``
+prints the default against one thread)."""
 
 
 def default_threads() -> int:

@@ -50,5 +50,5 @@ def test_benchmark_runs_end_to_end(capsys):
         sys.argv = argv
     out = capsys.readouterr().out
     assert "speed-up" in out and "35/35" in out
-    # default threads against one thread, at the set's size and 8 times it
+    # default threads against one thread, at the set's size and 16 times it
     assert out.count("1 thread ") == 2 and "(1 thread)" in out

@@ -20,7 +20,7 @@ from frameskip.sources import (
     gripper_dims_from_names,
     normalize_gripper_dims,
 )
-from frameskip.sources.base import select_episode_ids
+from frameskip.sources.base import plan_chunks, select_episode_ids
 
 
 def test_records_are_frozen():
@@ -171,3 +171,11 @@ def test_property_roundtrip_and_single_value_sensitivity(lengths, dim, seed, dat
     changed = [x.copy() for x in arrays]
     changed[e][t, d] += 1.0
     assert _memory(changed).fingerprint() != src.fingerprint()
+
+
+def test_plan_chunks_packs_consecutive_episodes_under_the_budget():
+    assert plan_chunks(np.array([5, 5, 20, 1, 0, 1]), 10) == [(0, 2), (2, 3), (3, 6)]
+    assert plan_chunks(np.array([3]), 1) == [(0, 1)]  # a longer episode is a chunk alone
+    assert plan_chunks(np.array([], dtype=np.int64), 10) == []
+    with pytest.raises(ValueError, match="max_frames must be a positive"):
+        plan_chunks(np.array([1]), 0)

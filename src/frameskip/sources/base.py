@@ -30,6 +30,7 @@ from frameskip.validation import check_gripper_dims
 logger = logging.getLogger(__name__)
 
 __all__ = [
+    "CHUNK_FRAMES",
     "ActionTable",
     "DatasetNotFoundError",
     "EpisodeInfo",
@@ -42,6 +43,7 @@ __all__ = [
     "fingerprint_from_details",
     "gripper_dims_from_names",
     "normalize_gripper_dims",
+    "plan_chunks",
 ]
 
 
