@@ -46,3 +46,24 @@ def test_event_records_follow_the_dataset_order_and_refuse_unknown_episodes():
         event_records(Collection, [7])
     with pytest.raises(ValueError, match="2 event records for 1 trajectories"):
         oracle_key(Segments.from_lengths([5]), [{}, {}], 2, 0)
+
+
+def test_a_changed_oracle_definition_is_not_mistaken_for_finished_runs(monkeypatch):
+    import frameskip_metaworld.oracle as oracle
+    import frameskip_metaworld.runner as runner
+    from frameskip_metaworld.config import ORACLE, RunSpec, get_config
+
+    class FakeCache:
+        manifest: dict = {}
+        config_hash = "h"
+
+    cfg = get_config("converged")
+    spec = RunSpec.make(ORACLE, 0.2, 600, 12_000, 0)
+    first = runner.digest_of_run(spec, cfg, "fp", FakeCache)
+    monkeypatch.setattr(runner, "ORACLE_WINDOW", 6)
+    assert runner.digest_of_run(spec, cfg, "fp", FakeCache) != first
+    monkeypatch.setattr(runner, "ORACLE_WINDOW", 4)
+    monkeypatch.setattr(oracle, "EVENTS", ("close", "grasp", "release", "success"))
+    assert runner.digest_of_run(spec, cfg, "fp", FakeCache) != first
+    monkeypatch.setattr(oracle, "EVENTS", ("grasp", "release", "success"))
+    assert runner.digest_of_run(spec, cfg, "fp", FakeCache) == first

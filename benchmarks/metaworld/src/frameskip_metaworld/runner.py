@@ -289,17 +289,26 @@ def execute(job: Job) -> dict:
 
 def digest_of_run(spec: RunSpec, cfg: BenchConfig, fingerprint: str, cache) -> str:
     """What a stored result must match to be reused: the spec, the training and evaluation
-    settings, the tasks, the dataset and the cache's configuration and VAC source."""
+    settings, the tasks, the dataset and the cache's configuration and VAC source; for the
+    oracle also its definition (window, events) when it differs from the first one's (window
+    4 around grasp, release, success), so results of that definition stay valid."""
+    from frameskip_metaworld.oracle import EVENTS
+
     vac_key = (cache.manifest.get("vac") or {}).get("key")
-    return digest(
-        {
-            "spec": spec.key(),
-            "result": cfg.result_key(),
-            "tasks": list(cfg.collect.tasks),
-            "data": fingerprint,
-            "cache": [cache.config_hash, vac_key],
-        }
-    )
+    key = {
+        "spec": spec.key(),
+        "result": cfg.result_key(),
+        "tasks": list(cfg.collect.tasks),
+        "data": fingerprint,
+        "cache": [cache.config_hash, vac_key],
+    }
+    definition = {"window": ORACLE_WINDOW, "events": list(EVENTS)}
+    if spec.variant == ORACLE and definition != {
+        "window": 4,
+        "events": ["grasp", "release", "success"],
+    }:
+        key["oracle"] = definition
+    return digest(key)
 
 
 def is_done(path: Path, run_digest: str) -> bool:
