@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from frameskip.cache import Cache, CacheError
 from frameskip.cache.format import read_pointer
+from frameskip.testing.files import CLOCK_TICK_S, rewrite_array_in_place
 
 
 def results(cache: Cache) -> dict:
@@ -184,17 +185,7 @@ def test_pickled_cache_refuses_a_rebuilt_directory(memory_source, tmp_path):
 
 def next_tick() -> None:
     """Let the file-system clock move on: timestamps may be as coarse as a kernel tick."""
-    time.sleep(0.05)
-
-
-def rewrite_in_place(file, transform) -> None:
-    """What a foreign tool does: the same file (inode), the same size, other values."""
-    values = np.load(file)
-    header = file.stat().st_size - values.nbytes
-    os.chmod(file, 0o644)  # the build left it read-only
-    with open(file, "r+b") as fh:
-        fh.seek(header)
-        fh.write(np.ascontiguousarray(transform(values)).tobytes())
+    time.sleep(CLOCK_TICK_S)
 
 
 def test_an_in_place_rewrite_after_load_is_refused_naming_the_file(cache_copy):
@@ -202,8 +193,7 @@ def test_an_in_place_rewrite_after_load_is_refused_naming_the_file(cache_copy):
     sent = pickle.dumps(cache)  # as a DataLoader hands it to a spawned worker
     file = array_file(cache_copy, "ratios/r0.2/frames")
     inode = file.stat().st_ino
-    next_tick()
-    rewrite_in_place(file, lambda v: v[::-1])
+    rewrite_array_in_place(file, lambda v: v[::-1])
     assert file.stat().st_ino == inode
     assert not np.all(np.diff(np.asarray(cache.retained_global(0.2)[0])) > 0)  # the map moved
     name = f"{cache.generation}/ratios/r0.2/frames.npy"
@@ -220,8 +210,7 @@ def test_a_rewrite_with_its_modification_time_set_back_is_refused(cache_copy):
     cache = Cache.load(cache_copy)
     file = array_file(cache_copy, "scores/avi")
     st = file.stat()
-    next_tick()
-    rewrite_in_place(file, lambda v: v[::-1])  # finite, in range: only checksums can tell
+    rewrite_array_in_place(file, lambda v: v[::-1])  # finite, in range: only checksums can tell
     os.utime(file, ns=(st.st_atime_ns, st.st_mtime_ns))
     assert file.stat().st_size == st.st_size and file.stat().st_mtime_ns == st.st_mtime_ns
     with pytest.raises(CacheError, match=r"scores/avi.npy: its status changed .*xxh3-128 is now"):

@@ -7,6 +7,7 @@ import torch
 import frameskip
 from frameskip import CacheMismatchError
 from frameskip.testing import assert_same_item
+from frameskip.testing.files import rewrite_array_in_place
 from frameskip.training import (
     EpisodeLayout,
     FrameSkipBatchSampler,
@@ -313,20 +314,6 @@ def remapped_tensors(tmp_path, ratio=0.5):
     return source, cache, ds
 
 
-def rewrite_in_place(file, transform) -> None:
-    """What a foreign tool does to an array: the same file (inode) and size, other values."""
-    import os
-    import time
-
-    time.sleep(0.05)  # past the file-system clock's tick, however coarse
-    values = np.load(file)
-    header = file.stat().st_size - values.nbytes
-    os.chmod(file, 0o644)  # the build left it read-only
-    with open(file, "r+b") as fh:
-        fh.seek(header)
-        fh.write(np.ascontiguousarray(transform(values)).tobytes())
-
-
 def first_batch(ds, context):
     loader = torch.utils.data.DataLoader(
         ds, batch_size=4, num_workers=1, multiprocessing_context=context
@@ -339,7 +326,9 @@ def test_a_worker_refuses_a_cache_changed_since_it_was_verified_and_the_main_pro
     tmp_path, context
 ):
     _, cache, ds = remapped_tensors(tmp_path)
-    rewrite_in_place(cache.generation_path / "ratios" / "r0.5" / "frames.npy", lambda v: v[::-1])
+    rewrite_array_in_place(
+        cache.generation_path / "ratios" / "r0.5" / "frames.npy", lambda v: v[::-1]
+    )
     with pytest.raises(frameskip.CacheError) as err:
         first_batch(ds, context)
     text = str(err.value)

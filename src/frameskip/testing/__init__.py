@@ -8,6 +8,8 @@ except the ``frameskip demo`` command.
 * :mod:`frameskip.testing.environment` — ``offline_hub_env``: the Hugging Face / LeRobot
   cache variables of an offline run; ``without_modules_env``: a subprocess in which chosen
   packages look uninstalled.
+* :mod:`frameskip.testing.files` — ``rewrite_array_in_place``: an array file changed in place
+  (same inode and size), as a foreign tool would.
 * :mod:`frameskip.testing.items` — ``assert_same_item``: two dataset items equal key for
   key and tensor for tensor.
 * :mod:`frameskip.testing.rlds` — an RLDS dataset written by the real TFDS writer (import it
