@@ -1,5 +1,6 @@
 """Table shapes, 95% intervals and the retention analysis, on synthetic run records."""
 
+import json
 import math
 
 import numpy as np
@@ -279,3 +280,118 @@ def test_retention_of_teleoperation_like_segments():
     assert pauses["sampled"] == pytest.approx(5 / 20)  # frame 5 stands for frames 1..5
     assert res["segment_share"]["slow"]["retained"] == 0.0
     assert "jitters" not in res["segment_share"]
+
+
+def _reading_cfg(**over):
+    from frameskip_metaworld.config import CONVERGED_VARIANTS
+
+    base = dict(
+        collect=CollectSpec(tasks=TASKS),
+        eval=EvalSpec(episodes=40),
+        variants=CONVERGED_VARIANTS,
+        budgets=(100,),
+        sweep_ratios=(),
+        sweep_budgets=(),
+        checkpoints=4,
+        seeds=(0, 1, 2, 3, 4, 5),
+        reading=True,
+    )
+    return BenchConfig(**{**base, **over})
+
+
+def _reading_records(cfg, rates: dict, skip=()):
+    """Runs whose success at checkpoint k is ``rates[variant][k]`` (default: full-frame's),
+    drawn from one uniform stream per seed, so arms are paired as in the study; ``skip``:
+    run ids left out."""
+    marks = cfg.checkpoint_steps(cfg.budgets[0])
+    n = cfg.eval.episodes
+    out = []
+    for spec in cfg.runs():
+        if spec.run_id in skip:
+            continue
+        rng = np.random.default_rng(spec.seed)
+        curve = rates.get(spec.variant, rates[FULL_FRAME])
+        checkpoints = []
+        for k, step in enumerate(marks):
+            u = rng.random((len(TASKS), n))
+            eps = {t: {"success": (u[i] < curve[k]).tolist()} for i, t in enumerate(TASKS)}
+            checkpoints.append({"step": step, "episodes": eps})
+        rec = _record(spec, {t: 0.5 for t in TASKS}, episodes=n)
+        rec["episodes"] = checkpoints[-1]["episodes"]
+        rec["checkpoints"] = checkpoints
+        out.append(rec)
+    return out
+
+
+def _reading(cfg, rates, skip=()):
+    (cv,) = build_tables(cfg, _reading_records(cfg, rates, skip))["curves"]
+    return cv
+
+
+PLATEAU = [0.3, 0.5, 0.7, 0.71]
+
+
+def test_reading_positive_needs_both_full_frame_and_random_beaten():
+    cv = _reading(_reading_cfg(), {FULL_FRAME: PLATEAU, "oracle": [p + 0.15 for p in PLATEAU]})
+    r = cv["reading"]
+    assert r["verdict"] == "positive" and r["positive_arms"] == ["oracle"] and r["complete"]
+    assert r["plateau"]["plateaued"] and r["plateau"]["gain"] == pytest.approx(0.01, abs=0.03)
+    oracle = r["arms"]["oracle"]
+    assert oracle["vs_full_frame"]["t_lo"] > 0 and oracle["vs_random"]["t_lo"] > 0
+    assert "positive for oracle" in r["sentence"] and "selection as such can help" in r["sentence"]
+    # an arm above full-frame but not above random is not positive, nor is random itself
+    cv = _reading(
+        _reading_cfg(),
+        {
+            FULL_FRAME: PLATEAU,
+            "random": [p + 0.15 for p in PLATEAU],
+            "full": [p + 0.15 for p in PLATEAU],
+        },
+    )
+    r = cv["reading"]
+    assert r["arms"]["full"]["vs_full_frame"]["t_lo"] > 0
+    assert r["verdict"] != "positive" and r["positive_arms"] == []
+    assert not r["arms"]["random"]["positive"] and r["arms"]["random"]["vs_random"] is None
+    assert "Paired difference to random" in to_markdown(
+        json.loads(
+            json.dumps(
+                build_tables(
+                    _reading_cfg(), _reading_records(_reading_cfg(), {FULL_FRAME: PLATEAU})
+                )
+            )
+        )
+    )
+
+
+def test_reading_refuted_only_when_full_frame_plateaued_and_full_stays_below():
+    below = [p - 0.15 for p in PLATEAU]
+    r = _reading(_reading_cfg(), {FULL_FRAME: PLATEAU, "full": below})["reading"]
+    assert r["verdict"] == "refuted" and r["refutation"]["refuted"]
+    assert all(h < 0.05 for h in r["refutation"]["upper_bounds"])
+    assert "oracle is not positive" in r["sentence"]
+    climbing = [0.2, 0.4, 0.55, 0.75]
+    r = _reading(_reading_cfg(), {FULL_FRAME: climbing, "full": [p - 0.15 for p in climbing]})[
+        "reading"
+    ]
+    assert not r["plateau"]["plateaued"] and r["plateau"]["gain"] > 0.1
+    assert r["verdict"] == "inconclusive" and not r["refutation"]["refuted"]
+    assert "has not plateaued" in r["sentence"]
+    # the same success as full-frame is refuted (no +0.05 left); above +0.05 at one of the
+    # last two checkpoints is not
+    r = _reading(_reading_cfg(), {FULL_FRAME: PLATEAU})["reading"]
+    assert r["verdict"] == "refuted"
+    ahead_once = [0.3, 0.5, 0.8, 0.71]
+    r = _reading(_reading_cfg(), {FULL_FRAME: PLATEAU, "full": ahead_once})["reading"]
+    assert r["plateau"]["plateaued"] and r["refutation"]["upper_bounds"][0] > 0.05
+    assert r["verdict"] == "inconclusive" and "inconclusive" in r["sentence"]
+
+
+def test_reading_is_interim_while_runs_are_missing_and_off_by_default():
+    cfg = _reading_cfg()
+    missing = RunSpec.make("oracle", cfg.pruned_ratio, cfg.warmup_steps(100), 100, 5).run_id
+    r = _reading(cfg, {FULL_FRAME: PLATEAU}, skip={missing})["reading"]
+    assert not r["complete"] and r["sentence"].startswith("interim")
+    md = to_markdown(build_tables(cfg, _reading_records(cfg, {FULL_FRAME: PLATEAU}, {missing})))
+    assert "not all of them in yet" in md and "The pre-registered reading" in md
+    cv = _reading(_reading_cfg(reading=False), {FULL_FRAME: PLATEAU})
+    assert "reading" not in cv and not any("paired_random" in a for a in cv["arms"])

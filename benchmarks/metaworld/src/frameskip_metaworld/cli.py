@@ -541,7 +541,8 @@ def table_cmd(config_name, out, json_dir, markdown, plot, **over):
 
 
 def _config_from_dict(data: dict, fallback: BenchConfig) -> BenchConfig:
-    """Rebuild a BenchConfig saved by ``run`` (tuples restored)."""
+    """Rebuild a BenchConfig saved by ``run`` (tuples restored); a top-level setting the
+    saved one lacks (added since) takes ``fallback``'s value."""
     from frameskip_metaworld.config import CollectSpec, EvalSpec, TrainSpec
 
     def frozen(v):
@@ -553,9 +554,9 @@ def _config_from_dict(data: dict, fallback: BenchConfig) -> BenchConfig:
 
     try:
         top = {
-            k: frozen(v)
-            for k, v in data.items()
-            if k in BenchConfig.__dataclass_fields__ and k not in ("collect", "train", "eval")
+            k: frozen(data[k]) if k in data else getattr(fallback, k)
+            for k in BenchConfig.__dataclass_fields__
+            if k not in ("collect", "train", "eval")
         }
         return BenchConfig(
             collect=tup(data["collect"], CollectSpec),

@@ -344,6 +344,9 @@ class BenchConfig:
         checkpoints: evaluations per run, evenly spaced, the last at the budget: one run
             gives a success-versus-steps curve (use ``train.lr_schedule="constant"``).
         cache_ratios: ratios every cache holds.
+        reading: apply the pre-registered reading of the converged study
+            (:func:`frameskip_metaworld.tables.preregistered_reading`) to the curves;
+            it does not change any run.
     """
 
     name: str = "default"
@@ -368,6 +371,7 @@ class BenchConfig:
     collect_workers: int = 1
     checkpoints: int = 1
     cache_ratios: tuple[float, ...] = (0.1, 0.2, 0.3, 0.5, 1.0)
+    reading: bool = False
 
     def _check_schedule(self) -> None:
         """Counts >= 1, the pruned ratio in (0, 1), a non-empty pruned : full pattern."""
@@ -569,6 +573,7 @@ def _converged() -> BenchConfig:
         checkpoints=4,
         warmup_fraction=0.05,
         seeds=tuple(range(16)),
+        reading=True,
     )
 
 

@@ -37,7 +37,7 @@ import numpy as np
 
 from frameskip.config import PruningConfig
 from frameskip.prune import target_counts
-from frameskip_metaworld.config import FULL_FRAME, BenchConfig, RunSpec
+from frameskip_metaworld.config import FULL_FRAME, ORACLE, BenchConfig, RunSpec
 
 logger = logging.getLogger(__name__)
 
@@ -343,80 +343,239 @@ def _exposure(runs: Sequence[dict], ratio: float, batch_size: int) -> dict:
 
 def build_curves(cfg: BenchConfig, index: dict[str, dict], reps: int = 2000) -> list[dict]:
     """Success-versus-steps curves of Table 5's arms, one entry per budget (see the module
-    docstring)."""
-    tasks = list(cfg.collect.tasks)
+    docstring); with ``cfg.reading`` also each arm's paired difference to random and the
+    pre-registered reading (:func:`preregistered_reading`)."""
     out = []
     for steps in cfg.budgets:
         warmup = cfg.warmup_steps(steps)
         seeds = cfg.seeds_for(steps)
         marks = list(cfg.checkpoint_steps(steps))
-        arms: dict[str, dict] = {}
-        for variant in cfg.variants:
-            specs = [RunSpec.make(variant, cfg.pruned_ratio, warmup, steps, s) for s in seeds]
-            runs = [index[s.run_id] for s in specs if s.run_id in index]
-            by_step: dict[int, dict[int, np.ndarray]] = {m: {} for m in marks}
-            for run in runs:
-                for c in _checkpoints_of(run):
-                    if int(c["step"]) in by_step:
-                        arr = np.array([c["episodes"][t]["success"] for t in tasks], dtype=bool)
-                        by_step[int(c["step"])][int(run["spec"]["seed"])] = arr
-            stats = [seed_interval([a.mean() for a in by_step[m].values()]) for m in marks]
-            arms[variant] = {
-                "seeds": sorted({int(r["spec"]["seed"]) for r in runs}),
-                "mean": [st["mean"] for st in stats],
-                "lo": [st["lo"] for st in stats],
-                "hi": [st["hi"] for st in stats],
-                "n_seeds": [st["n_seeds"] for st in stats],
-                "exposure": _exposure(
-                    runs, 1.0 if variant == FULL_FRAME else cfg.pruned_ratio, cfg.train.batch_size
-                ),
-                "_by_step": by_step,
-            }
+        arms = {
+            variant: _curve_arm(cfg, index, variant, warmup, steps, seeds, marks)
+            for variant in cfg.variants
+        }
         base = arms.get(FULL_FRAME)
-        target = None
-        if base and base["n_seeds"][-1]:
-            target = base["mean"][-1]
+        target = base["mean"][-1] if base and base["n_seeds"][-1] else None
         for variant, arm in arms.items():
-            if base is None or variant == FULL_FRAME:
-                arm["paired"] = arm["unpaired"] = None
-            else:
-                arm["paired"] = [
-                    paired_delta(arm["_by_step"][m], base["_by_step"][m]) for m in marks
+            _compare(arm, None if variant == FULL_FRAME else base, marks, steps, target, reps)
+        rand = arms.get(RANDOM_ARM) if cfg.reading else None
+        for variant, arm in arms.items():
+            if rand is not None and variant not in (FULL_FRAME, RANDOM_ARM):
+                arm["paired_random"] = [
+                    paired_delta(arm["_by_step"][m], rand["_by_step"][m]) for m in marks
                 ]
-                arm["unpaired"] = [
-                    bootstrap_delta(
-                        list(arm["_by_step"][m].values()), list(base["_by_step"][m].values())
-                    )
-                    if arm["_by_step"][m] and base["_by_step"][m]
-                    else None
-                    for m in marks
-                ]
-            if target is not None and all(arm["n_seeds"]):
-                arm["reach"] = steps_to_reach(marks, arm["mean"], target)
-                if arm["reach"]["step"] is not None:
-                    arm["reach"]["compute_saved"] = 1.0 - arm["reach"]["step"] / steps
-                arm["reach"]["bootstrap"] = _reach_bootstrap(
-                    marks, arm["_by_step"], base["_by_step"], reps
-                )
-            else:
-                arm["reach"] = None
         for arm in arms.values():
             arm.pop("_by_step")
-        ordered = [{"variant": name, **arm} for name, arm in arms.items()]  # the table's order
-        out.append(
-            {
-                "steps": steps,
-                "ratio": cfg.pruned_ratio,
-                "warmup": warmup,
-                "checkpoints": marks,
-                "seeds": list(seeds),
-                "target": target,
-                "lr_schedule": cfg.train.lr_schedule,
-                "lr_warmup": cfg.train.lr_warmup,
-                "arms": ordered,
-            }
-        )
+        curve = {
+            "steps": steps,
+            "ratio": cfg.pruned_ratio,
+            "warmup": warmup,
+            "checkpoints": marks,
+            "seeds": list(seeds),
+            "target": target,
+            "lr_schedule": cfg.train.lr_schedule,
+            "lr_warmup": cfg.train.lr_warmup,
+            "arms": [{"variant": name, **arm} for name, arm in arms.items()],  # table order
+        }
+        if cfg.reading:
+            curve["reading"] = preregistered_reading(curve)
+        out.append(curve)
     return out
+
+
+def _curve_arm(cfg: BenchConfig, index, variant, warmup, steps, seeds, marks) -> dict:
+    """One arm's curve: mean and t-interval per checkpoint, its exposure, and (``_by_step``,
+    dropped later) the (tasks, episodes) success array per checkpoint and seed."""
+    tasks = list(cfg.collect.tasks)
+    specs = [RunSpec.make(variant, cfg.pruned_ratio, warmup, steps, s) for s in seeds]
+    runs = [index[s.run_id] for s in specs if s.run_id in index]
+    by_step: dict[int, dict[int, np.ndarray]] = {m: {} for m in marks}
+    for run in runs:
+        for c in _checkpoints_of(run):
+            if int(c["step"]) in by_step:
+                arr = np.array([c["episodes"][t]["success"] for t in tasks], dtype=bool)
+                by_step[int(c["step"])][int(run["spec"]["seed"])] = arr
+    stats = [seed_interval([a.mean() for a in by_step[m].values()]) for m in marks]
+    return {
+        "seeds": sorted({int(r["spec"]["seed"]) for r in runs}),
+        "mean": [st["mean"] for st in stats],
+        "lo": [st["lo"] for st in stats],
+        "hi": [st["hi"] for st in stats],
+        "n_seeds": [st["n_seeds"] for st in stats],
+        "exposure": _exposure(
+            runs, 1.0 if variant == FULL_FRAME else cfg.pruned_ratio, cfg.train.batch_size
+        ),
+        "_by_step": by_step,
+    }
+
+
+def _compare(arm: dict, base: dict | None, marks, steps: int, target, reps: int) -> None:
+    """Add to ``arm`` its paired and unpaired differences to ``base`` per checkpoint (None for
+    the baseline itself, ``base=None``) and the steps it needs to reach ``target``."""
+    if base is None:
+        arm["paired"] = arm["unpaired"] = None
+    else:
+        arm["paired"] = [paired_delta(arm["_by_step"][m], base["_by_step"][m]) for m in marks]
+        arm["unpaired"] = [
+            bootstrap_delta(list(arm["_by_step"][m].values()), list(base["_by_step"][m].values()))
+            if arm["_by_step"][m] and base["_by_step"][m]
+            else None
+            for m in marks
+        ]
+    reference = base if base is not None else arm
+    if target is not None and all(arm["n_seeds"]):
+        arm["reach"] = steps_to_reach(marks, arm["mean"], target)
+        if arm["reach"]["step"] is not None:
+            arm["reach"]["compute_saved"] = 1.0 - arm["reach"]["step"] / steps
+        arm["reach"]["bootstrap"] = _reach_bootstrap(
+            marks, arm["_by_step"], reference["_by_step"], reps
+        )
+    else:
+        arm["reach"] = None
+
+
+# -- the converged study's reading, fixed before its runs (docs/results.md §10.1) -----------------
+
+RANDOM_ARM = "random"
+PAPER_ARM = "full"
+PLATEAU_GAIN = 0.03
+"""Full-frame has plateaued when its mean success gains less than this between its last two
+checkpoints."""
+REFUTE_BOUND = 0.05
+"""Refuted when the upper 95% t bound of ``full`` minus full-frame is below this at the last
+two checkpoints (and full-frame has plateaued)."""
+MDE_TARGET = 0.06
+"""The design's power: a minimum detectable paired effect at 80% power of at most this."""
+
+
+def _lies_above_zero(p: dict | None) -> bool:
+    return bool(p) and p["t_lo"] is not None and p["t_lo"] > 0
+
+
+def preregistered_reading(curve: dict) -> dict:
+    """Apply the reading written down before the converged study's runs to one curve entry
+    of :func:`build_curves` (which holds, with ``cfg.reading``, each arm's paired differences
+    to full-frame, ``paired``, and to random, ``paired_random``, per checkpoint).
+
+    * plateau: full-frame's mean gain between its last two checkpoints < :data:`PLATEAU_GAIN`;
+    * an arm is *positive* if its paired 95% t-interval at the final checkpoint lies above 0
+      against full-frame **and** against random (random itself cannot be positive);
+    * *refuted* (for this learner and data) if full-frame has plateaued and the upper t bound
+      of ``full`` - full-frame is below :data:`REFUTE_BOUND` at the last two checkpoints;
+    * the verdict: ``positive`` if some arm is, else ``refuted`` if so, else ``inconclusive``.
+
+    Returns a dict with ``verdict``, ``positive_arms``, ``plateau``, ``refutation``, per arm
+    the final differences and whether the design's power (MDE <= :data:`MDE_TARGET`) was
+    reached, ``complete`` (every arm has every seed of the design at every checkpoint) and
+    ``sentence``, the outcome in one line. Needs at least two checkpoints for the plateau and
+    refutation rules (otherwise they are None: not decided).
+    """
+    arms = {a["variant"]: a for a in curve["arms"]}
+    marks = curve["checkpoints"]
+    n_design = len(curve["seeds"])
+    complete = bool(arms) and all(
+        a["n_seeds"] and min(a["n_seeds"]) == n_design for a in arms.values()
+    )
+    base = arms.get(FULL_FRAME)
+    plateau = None
+    if base is not None and len(marks) >= 2 and None not in base["mean"][-2:]:
+        gain = float(base["mean"][-1] - base["mean"][-2])
+        plateau = {
+            "gain": gain,
+            "threshold": PLATEAU_GAIN,
+            "plateaued": gain < PLATEAU_GAIN,
+            "steps": marks[-2:],
+        }
+    per_arm: dict[str, dict] = {}
+    positive = []
+    for name, arm in arms.items():
+        if name == FULL_FRAME or not arm.get("paired"):
+            continue
+        vs_full = arm["paired"][-1]
+        vs_random = (arm.get("paired_random") or [None])[-1]
+        is_positive = (
+            name != RANDOM_ARM and _lies_above_zero(vs_full) and _lies_above_zero(vs_random)
+        )
+        mde = vs_full["mde"] if vs_full else None
+        per_arm[name] = {
+            "vs_full_frame": _brief(vs_full),
+            "vs_random": _brief(vs_random),
+            "positive": is_positive,
+            "mde": mde,
+            "powered": mde is not None and mde <= MDE_TARGET,
+        }
+        if is_positive:
+            positive.append(name)
+    refutation = None
+    paper = arms.get(PAPER_ARM)
+    if plateau is not None and paper and paper.get("paired") and len(marks) >= 2:
+        last_two = paper["paired"][-2:]
+        highs = [p["t_hi"] if p else None for p in last_two]
+        below = all(h is not None and h < REFUTE_BOUND for h in highs)
+        refutation = {
+            "arm": PAPER_ARM,
+            "upper_bounds": highs,
+            "bound": REFUTE_BOUND,
+            "steps": marks[-2:],
+            "refuted": bool(plateau["plateaued"] and below),
+        }
+    if positive:
+        verdict = "positive"
+    elif refutation and refutation["refuted"]:
+        verdict = "refuted"
+    else:
+        verdict = "inconclusive"
+    out = {
+        "verdict": verdict,
+        "positive_arms": positive,
+        "plateau": plateau,
+        "refutation": refutation,
+        "arms": per_arm,
+        "complete": complete,
+        "seeds": n_design,
+        "checkpoint": marks[-1] if marks else None,
+    }
+    out["sentence"] = _reading_sentence(out)
+    return out
+
+
+def _brief(p: dict | None) -> dict | None:
+    """The final-checkpoint fields of a paired difference the reading needs."""
+    if not p:
+        return None
+    return {k: p[k] for k in ("mean", "t_lo", "t_hi", "boot_lo", "boot_hi", "mde", "n_seeds")}
+
+
+def _reading_sentence(r: dict) -> str:
+    """The outcome in one line (``interim`` while seeds are missing)."""
+    head = "" if r["complete"] else "interim (not every seed is in): "
+    plateau = r["plateau"]
+    flat = (
+        "full-frame has plateaued"
+        if plateau and plateau["plateaued"]
+        else "full-frame has not plateaued"
+        if plateau
+        else "the plateau is not decided"
+    )
+    oracle = r["arms"].get(ORACLE)
+    oracle_part = ""
+    if oracle is not None:
+        oracle_part = (
+            "; the oracle is positive, so selection as such can help this learner"
+            if oracle["positive"]
+            else "; the oracle is not positive, so no cue that finds the decisive frames "
+            "could be, for this learner"
+        )
+    if r["verdict"] == "positive":
+        body = f"positive for {', '.join(r['positive_arms'])} ({flat})"
+    elif r["verdict"] == "refuted":
+        body = (
+            f"refuted for this learner and data ({flat}, and `{PAPER_ARM}` − full-frame "
+            f"stays below +{REFUTE_BOUND:g} at the last two checkpoints)"
+        )
+    else:
+        body = f"inconclusive ({flat})"
+    return head + body + oracle_part + "."
 
 
 def _reach_bootstrap(marks, arm_by_step, base_by_step, reps: int, seed: int = 0) -> dict | None:
@@ -608,9 +767,9 @@ def _paired_cell(p: dict | None) -> str:
     )
 
 
-def _paired_rows(caption: str, arms: dict, marks, cell) -> list[str]:
-    """A captioned arm x checkpoint table of ``cell(paired difference)``; arms without a
-    paired difference (the baseline) are left out."""
+def _paired_rows(caption: str, arms: dict, marks, cell, key: str = "paired") -> list[str]:
+    """A captioned arm x checkpoint table of ``cell(paired difference)`` from each arm's
+    ``key`` list; arms without one (the baseline) are left out."""
     lines = [
         "",
         caption,
@@ -619,8 +778,57 @@ def _paired_rows(caption: str, arms: dict, marks, cell) -> list[str]:
         "|---" * (len(marks) + 1) + "|",
     ]
     for name, arm in arms.items():
-        if arm.get("paired"):
-            lines.append(f"| {name} | " + " | ".join(cell(p) for p in arm["paired"]) + " |")
+        if arm.get(key):
+            lines.append(f"| {name} | " + " | ".join(cell(p) for p in arm[key]) + " |")
+    return lines
+
+
+def _t_only(p: dict | None) -> str:
+    if not p or p["t_lo"] is None:
+        return "—"
+    return f"{p['t_lo']:+.3f}, {p['t_hi']:+.3f}"
+
+
+def reading_markdown(r: dict) -> list[str]:
+    """The pre-registered reading (:func:`preregistered_reading`) as a short list."""
+    lines = [
+        "",
+        f"**The pre-registered reading** (docs/results.md §10.1; {r['seeds']} paired seeds"
+        f"{'' if r['complete'] else ', not all of them in yet'}): **{r['verdict']}**. "
+        + r["sentence"][0].upper()
+        + r["sentence"][1:],
+        "",
+    ]
+    p = r["plateau"]
+    if p:
+        lines.append(
+            f"- Plateau: full-frame gained {p['gain']:+.3f} between steps {p['steps'][0]} and "
+            f"{p['steps'][1]} (plateaued if < {p['threshold']:g}): "
+            + ("plateaued." if p["plateaued"] else "not plateaued.")
+        )
+    f = r["refutation"]
+    if f:
+        highs = ", ".join("—" if h is None else f"{h:+.3f}" for h in f["upper_bounds"])
+        lines.append(
+            f"- Refutation: upper 95% t bound of `{f['arm']}` − full-frame at steps "
+            f"{f['steps'][0]} and {f['steps'][1]}: {highs} (refuted if both < "
+            f"+{f['bound']:g} and plateaued): " + ("met." if f["refuted"] else "not met.")
+        )
+    for name, a in r["arms"].items():
+        vf, vr = a["vs_full_frame"], a["vs_random"]
+        part = f"- `{name}` at step {r['checkpoint']}: − full-frame " + (
+            f"{vf['mean']:+.3f} [{_t_only(vf)}]" if vf else "—"
+        )
+        if vr:
+            part += f", − random {vr['mean']:+.3f} [{_t_only(vr)}]"
+        mde = a["mde"]
+        part += (
+            f"; MDE {mde:.3f} ({'meets' if a['powered'] else 'misses'} the design's {MDE_TARGET:g})"
+            if mde is not None
+            else ""
+        )
+        part += ": positive." if a["positive"] else "."
+        lines.append(part)
     return lines
 
 
@@ -660,6 +868,15 @@ def curves_markdown(curves: list[dict]) -> list[str]:
             marks,
             _mde,
         )
+        if any(a.get("paired_random") for a in arms.values()):
+            lines += _paired_rows(
+                "Paired difference to random per checkpoint: mean [95% t-interval] / [95% "
+                "paired bootstrap].",
+                arms,
+                marks,
+                _paired_cell,
+                key="paired_random",
+            )
         target = cv.get("target")
         lines += [
             "",
@@ -705,6 +922,8 @@ def curves_markdown(curves: list[dict]) -> list[str]:
                 f"{seen[ratio_key]:,.0f}" if ratio_key in seen else "—"
             )
             lines.append(f"| {name} | {at} | {saved} | {b} | {epochs} | {passes} | {distinct} |")
+        if cv.get("reading"):
+            lines += reading_markdown(cv["reading"])
         lines.append("")
     return lines
 
