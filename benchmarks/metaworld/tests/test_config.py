@@ -189,3 +189,32 @@ def test_state_and_image_runs_have_their_own_result_files():
     spec = state.runs()[0]
     assert run_file_name(spec, state) == f"{spec.run_id}.json"  # unchanged for state runs
     assert run_file_name(spec, image) == f"{spec.run_id}-image.json"
+
+
+def test_the_long_study_continues_the_converged_runs():
+    conv, long = get_config("converged"), get_config("converged-long")
+    assert long.collect_key() == conv.collect_key()  # the same collection
+    assert conv.reading and long.reading
+    # the converged runs keep their identity (results made before these settings exist)
+    assert "first_checkpoint" not in conv.result_key()
+    assert conv.warmup_steps(12_000) == 600 and conv.checkpoint_steps(12_000) == (
+        3000,
+        6000,
+        9000,
+        12000,
+    )
+    assert long.warmup_steps(24_000) == 600  # kept, not 5% of the longer budget
+    assert long.warmup_steps(24_000, fraction=0.1) == 2400  # an explicit share still works
+    assert long.checkpoint_steps(24_000) == (12000, 15000, 18000, 21000, 24000)
+    assert long.result_key()["first_checkpoint"] == 12_000
+    assert {k: v for k, v in long.result_key().items() if k != "first_checkpoint"} == {
+        **conv.result_key(),
+        "checkpoints": 8,
+    }
+    ids = {s.run_id for s in long.runs()}
+    assert "full-r0.2-w600-s24000-seed15" in ids and "full-frame-r1-w0-s24000-seed0" in ids
+    assert len(ids) == 80
+    with pytest.raises(ValueError, match="warmup must be in"):
+        conv.replace(warmup=12_000)
+    with pytest.raises(ValueError, match="first_checkpoint must be in"):
+        conv.replace(first_checkpoint=12_001)

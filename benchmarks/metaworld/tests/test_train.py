@@ -76,3 +76,27 @@ def test_checkpoint_evaluation_does_not_change_the_run(tmp_path):
     assert log_a.loss == log_b.loss
     for pa, pb in zip(a.parameters(), b.parameters()):
         torch.testing.assert_close(pa, pb, rtol=0, atol=0)
+
+
+def test_a_longer_budget_with_the_same_warmup_continues_the_shorter_run(tmp_path):
+    """What the converged study's extension relies on: with a constant learning rate and a
+    fixed warmup, the first N steps of a 2N-step run are the N-step run, bit for bit."""
+    torch.set_num_threads(1)
+    arrays, cache = _setup(tmp_path)
+    spec = TrainSpec(
+        batch_size=16, hidden=16, layers=1, chunk=4, lr_schedule="constant", lr_warmup=5
+    )
+    schedule = RatioSchedule(warmup_steps=5, pruned_ratio=0.2)
+    at_50 = {}  # one loss block (LOSS_EVERY) each
+
+    def keep(step, policy):
+        at_50.update({k: v.clone() for k, v in policy.state_dict().items()})
+
+    short, log_short = train_policy(arrays, cache, schedule, spec, steps=50, seed=3)
+    long, log_long = train_policy(
+        arrays, cache, schedule, spec, steps=100, seed=3, checkpoints=(50,), on_checkpoint=keep
+    )
+    assert log_long.steps == 100 and log_long.loss[:1] == log_short.loss
+    for name, value in short.state_dict().items():
+        torch.testing.assert_close(at_50[name], value, rtol=0, atol=0)
+    assert any(not torch.equal(at_50[k], v) for k, v in long.state_dict().items())

@@ -509,6 +509,9 @@ def _table_meta(cfg: BenchConfig, root: Path) -> dict:
 @click.option("--plot", type=click.Path(dir_okay=False), help="Draw the curves to this PNG.")
 @click.option("--seeds", callback=lambda c, p, v: _ints(v), help="Training seeds the tables cover.")
 @click.option("--budgets", callback=lambda c, p, v: _ints(v), help="Budgets of Table 5.")
+@click.option(
+    "--variants", callback=lambda c, p, v: _names(v), help="Arms of Table 5 and the curves."
+)
 @click.option("--sweep-budgets", callback=lambda c, p, v: _ints(v), help="Budgets of Table 3.")
 @click.option(
     "--warmup-sweep", callback=lambda c, p, v: _floats(v), help="Warmup shares, as given to `run`."

@@ -344,6 +344,11 @@ class BenchConfig:
         checkpoints: evaluations per run, evenly spaced, the last at the budget: one run
             gives a success-versus-steps curve (use ``train.lr_schedule="constant"``).
         cache_ratios: ratios every cache holds.
+        warmup: a full-frame warmup of this many steps at every budget (overrides
+            ``warmup_fraction``): a longer budget then continues the shorter one's runs step
+            for step (constant learning rate, same seeds), which is how a study is extended.
+        first_checkpoint: evaluate only at checkpoints from this step on (the final one
+            always), e.g. when the earlier ones are those of the shorter runs.
         reading: apply the pre-registered reading of the converged study
             (:func:`frameskip_metaworld.tables.preregistered_reading`) to the curves;
             it does not change any run.
@@ -371,6 +376,8 @@ class BenchConfig:
     collect_workers: int = 1
     checkpoints: int = 1
     cache_ratios: tuple[float, ...] = (0.1, 0.2, 0.3, 0.5, 1.0)
+    warmup: int | None = None
+    first_checkpoint: int = 0
     reading: bool = False
 
     def _check_schedule(self) -> None:
@@ -410,6 +417,16 @@ class BenchConfig:
             raise ValueError("at least one seed and one budget are needed")
         if not 0 <= self.warmup_fraction < 1:
             raise ValueError("warmup_fraction must be in [0, 1)")
+        if self.warmup is not None and not 0 <= self.warmup < min(self.budgets):
+            raise ValueError(
+                f"warmup must be in [0, {min(self.budgets)}) steps (the smallest budget), "
+                f"got {self.warmup}"
+            )
+        if not 0 <= self.first_checkpoint <= min(self.budgets):
+            raise ValueError(
+                f"first_checkpoint must be in [0, {min(self.budgets)}] (the smallest budget), "
+                f"got {self.first_checkpoint}"
+            )
         needed = {self.pruned_ratio, *self.sweep_ratios}
         missing = sorted(r for r in needed if r < 1.0 and r not in self.cache_ratios)
         if missing:
@@ -439,11 +456,17 @@ class BenchConfig:
         return dataclasses.replace(self.collect, video=self.collect.video and self.needs_video())
 
     def checkpoint_steps(self, steps: int) -> tuple[int, ...]:
-        """Steps at which a run of ``steps`` is evaluated (evenly spaced, the last = steps)."""
+        """Steps at which a run of ``steps`` is evaluated (evenly spaced, the last = steps;
+        none before ``first_checkpoint`` but the last)."""
         n = self.checkpoints
-        return tuple(sorted({max(1, math.ceil(steps * (k + 1) / n)) for k in range(n)}))
+        marks = {max(1, math.ceil(steps * (k + 1) / n)) for k in range(n)}
+        return tuple(sorted(m for m in marks if m >= self.first_checkpoint or m == steps))
 
     def warmup_steps(self, steps: int, fraction: float | None = None) -> int:
+        """Full-frame warmup of a ``steps`` run: ``warmup`` if set (and no ``fraction`` is
+        asked for), else the share ``warmup_fraction`` (or ``fraction``) of the steps."""
+        if fraction is None and self.warmup is not None:
+            return int(self.warmup)
         return int(round(steps * (self.warmup_fraction if fraction is None else fraction)))
 
     def seeds_for(self, steps: int) -> tuple[int, ...]:
@@ -487,6 +510,8 @@ class BenchConfig:
             "tpi_prior": self.tpi_prior,
             "vac": self.vac,
             "checkpoints": self.checkpoints,
+            # added only when set, so results made before the setting existed stay valid
+            **({"first_checkpoint": self.first_checkpoint} if self.first_checkpoint else {}),
         }
 
     def to_dict(self) -> dict:
@@ -577,6 +602,21 @@ def _converged() -> BenchConfig:
     )
 
 
+def _converged_long() -> BenchConfig:
+    """The converged study extended to 24,000 steps: the same runs continued (warmup kept at
+    the 600 steps of the 12,000-step runs, constant learning rate, same seeds, so the first
+    12,000 steps are those runs step for step), evaluated every 3,000 steps from 12,000 on
+    (12,000 again, as a check that the continuation is the same run)."""
+    conv = _converged()
+    return conv.replace(
+        name="converged-long",
+        budgets=(24_000,),
+        checkpoints=8,
+        warmup=conv.warmup_steps(conv.budgets[0]),
+        first_checkpoint=12_000,
+    )
+
+
 CONFIGS: dict[str, BenchConfig] = {
     "default": BenchConfig(),
     "smoke": _smoke(),
@@ -584,12 +624,13 @@ CONFIGS: dict[str, BenchConfig] = {
     "limited": _limited(),
     "image": _image(),
     "converged": _converged(),
+    "converged-long": _converged_long(),
 }
 
 
 def get_config(name: str) -> BenchConfig:
     """A named configuration (``default``, ``smoke``, ``rich``, ``limited``, ``image``,
-    ``converged``)."""
+    ``converged``, ``converged-long``)."""
     if name not in CONFIGS:
         raise ValueError(f"unknown bench config {name!r}; valid: {', '.join(CONFIGS)}")
     return CONFIGS[name]
