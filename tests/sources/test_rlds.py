@@ -446,7 +446,8 @@ def test_corrupt_shard_names_the_file(rlds_dir, tmp_path):
     shutil.copytree(rlds_dir, bad)
     shard = bad / "frameskip_rlds-train.tfrecord-00001-of-00003"
     data = bytearray(shard.read_bytes())
-    data[len(data) // 2 : len(data) // 2 + 64] = b"\x00" * 64
+    middle = len(data) // 2  # every bit flipped, so the bytes change whatever they held
+    data[middle : middle + 64] = bytes(b ^ 0xFF for b in data[middle : middle + 64])
     shard.write_bytes(bytes(data))
     src = open_source(bad)  # metadata alone is fine
     with pytest.raises(SourceError, match=rf"cannot read RLDS shard {shard}"):
