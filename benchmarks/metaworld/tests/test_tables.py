@@ -395,3 +395,47 @@ def test_reading_is_interim_while_runs_are_missing_and_off_by_default():
     assert "not all of them in yet" in md and "The pre-registered reading" in md
     cv = _reading(_reading_cfg(reading=False), {FULL_FRAME: PLATEAU})
     assert "reading" not in cv and not any("paired_random" in a for a in cv["arms"])
+
+
+def _train(variant: str, steps: int) -> dict:
+    ratio_steps = {"1": steps} if variant == FULL_FRAME else {"1": 30, "0.2": steps - 30}
+    return {"frames_total": 1000, "steps": steps, "ratio_steps": ratio_steps, "loss_every": 50}
+
+
+def test_continuation_check_counts_runs_that_continue_the_shorter_ones_step_for_step():
+    short_cfg = _reading_cfg(seeds=(0, 1, 2), variants=(FULL_FRAME, "full"), warmup=10)
+    long_cfg = short_cfg.replace(budgets=(200,), checkpoints=8, first_checkpoint=100)
+    assert long_cfg.checkpoint_steps(200) == (100, 125, 150, 175, 200)
+    short = _reading_records(short_cfg, {FULL_FRAME: [0.3, 0.5, 0.6, 0.7]})
+    by_key = {(r["spec"]["variant"], r["spec"]["seed"]): r for r in short}
+    long = []
+    for spec in long_cfg.runs():
+        before = by_key[(spec.variant, spec.seed)]
+        before["train"] = {**_train(spec.variant, 100), "loss": [1.0, 0.5, 0.4]}
+        rec = _record(spec, {t: 0.5 for t in TASKS}, episodes=40)
+        later = [dict(c, step=s) for c, s in zip(before["checkpoints"], (125, 150, 175, 200))]
+        rec["checkpoints"] = [{"step": 100, "episodes": before["episodes"]}, *later]
+        rec["episodes"] = rec["checkpoints"][-1]["episodes"]
+        rec["train"] = {**_train(spec.variant, 200), "loss": [1.0, 0.5, 0.4, 0.3, 0.3, 0.2]}
+        long.append(rec)
+    # seed 1 of `full` drifted: one episode of its step-100 evaluation and one loss value
+    drifted = next(r for r in long if r["spec"]["variant"] == "full" and r["spec"]["seed"] == 1)
+    episodes = json.loads(json.dumps(drifted["checkpoints"][0]["episodes"]))
+    episodes[TASKS[0]]["success"][0] = not episodes[TASKS[0]]["success"][0]
+    drifted["checkpoints"][0]["episodes"] = episodes
+    drifted["train"]["loss"][1] = 0.51
+    tables = build_tables(long_cfg, short + long)
+    check = tables["curves"][0]["continuation"]
+    assert check["step"] == 100
+    assert check["arms"][FULL_FRAME] == {
+        "seeds": [0, 1, 2],
+        "same_loss": 3,
+        "same_episodes": 3,
+        "max_abs_diff": 0.0,
+    }
+    full = check["arms"]["full"]
+    assert (full["seeds"], full["same_loss"], full["same_episodes"]) == ([0, 1, 2], 2, 2)
+    assert full["max_abs_diff"] == pytest.approx(1 / 80)  # one of 40 episodes, 2 tasks
+    assert "every evaluation episode the same in 2 of 3" in to_markdown(tables)
+    # the shorter runs' own curves have nothing to compare with
+    assert "continuation" not in build_tables(short_cfg, short)["curves"][0]

@@ -15,7 +15,9 @@
   mean and t-interval per checkpoint, the paired difference to full-frame per checkpoint,
   and the steps each arm needs to reach full-frame's final success (linear between
   checkpoints; with a paired bootstrap over seeds), plus each arm's data exposure (epochs
-  over the full data, passes over each retained frame).
+  over the full data, passes over each retained frame). A configuration with a first
+  checkpoint (``converged-long``) also checks that its runs continue the shorter runs of
+  that many steps step for step (``continuation``: same loss trace, same episodes there).
 * Table 3 (per sweep budget): retention ratios of the sweep variant x tasks (1.0 is the
   full-frame run).
 * Warmup table (optional): warmup lengths of the sweep variant at the pruned ratio.
@@ -379,8 +381,63 @@ def build_curves(cfg: BenchConfig, index: dict[str, dict], reps: int = 2000) -> 
         }
         if cfg.reading:
             curve["reading"] = preregistered_reading(curve)
+        continued = continuation_check(cfg, index, steps)
+        if continued:
+            curve["continuation"] = continued
         out.append(curve)
     return out
+
+
+def continuation_check(cfg: BenchConfig, index: dict[str, dict], steps: int) -> dict | None:
+    """Whether the runs of budget ``steps`` continue, step for step, the shorter runs of
+    ``cfg.first_checkpoint`` steps in ``index`` (same arm, ratio, warmup, seed and data).
+
+    Per arm: the seeds compared (both runs finished, same data fingerprint), how many of
+    them have the shorter run's loss trace as the start of the longer one's, how many have
+    every evaluation episode's outcome and length equal at ``cfg.first_checkpoint``, and the
+    largest absolute difference of task-averaged success there. None when ``cfg`` has no
+    first checkpoint below ``steps`` or no pair of runs is in ``index``.
+    """
+    first = cfg.first_checkpoint
+    if not first or first >= steps:
+        return None
+    tasks = list(cfg.collect.tasks)
+    warmup = cfg.warmup_steps(steps)
+    arms = {}
+    for variant in cfg.variants:
+        seeds, same_loss, same_eval, diffs = [], 0, 0, []
+        for seed in cfg.seeds_for(steps):
+            long = index.get(RunSpec.make(variant, cfg.pruned_ratio, warmup, steps, seed).run_id)
+            short = index.get(RunSpec.make(variant, cfg.pruned_ratio, warmup, first, seed).run_id)
+            if long is None or short is None or long.get("data") != short.get("data"):
+                continue
+            at = {int(c["step"]): c["episodes"] for c in _checkpoints_of(long)}.get(first)
+            if at is None:
+                continue
+            seeds.append(int(seed))
+            loss_s, loss_l = short["train"]["loss"], long["train"]["loss"]
+            same_loss += int(
+                short["train"]["loss_every"] == long["train"]["loss_every"]
+                and loss_l[: len(loss_s)] == loss_s
+            )
+            before = short["episodes"]
+            same_eval += int(
+                all(
+                    at[t]["success"] == before[t]["success"]
+                    and at[t].get("steps") == before[t].get("steps")
+                    for t in tasks
+                )
+            )
+            mean = [float(np.mean([np.mean(e[t]["success"]) for t in tasks])) for e in (at, before)]
+            diffs.append(abs(mean[0] - mean[1]))
+        if seeds:
+            arms[variant] = {
+                "seeds": seeds,
+                "same_loss": same_loss,
+                "same_episodes": same_eval,
+                "max_abs_diff": max(diffs),
+            }
+    return {"step": first, "arms": arms} if arms else None
 
 
 def _curve_arm(cfg: BenchConfig, index, variant, warmup, steps, seeds, marks) -> dict:
@@ -922,9 +979,30 @@ def curves_markdown(curves: list[dict]) -> list[str]:
                 f"{seen[ratio_key]:,.0f}" if ratio_key in seen else "—"
             )
             lines.append(f"| {name} | {at} | {saved} | {b} | {epochs} | {passes} | {distinct} |")
+        if cv.get("continuation"):
+            lines += continuation_markdown(cv["continuation"], cv["steps"])
         if cv.get("reading"):
             lines += reading_markdown(cv["reading"])
         lines.append("")
+    return lines
+
+
+def continuation_markdown(c: dict, steps: int) -> list[str]:
+    """:func:`continuation_check` as one line per arm."""
+    lines = [
+        "",
+        f"Continuation: the {steps}-step runs against the {c['step']}-step runs of the same "
+        f"arm, seed and data, at step {c['step']}.",
+        "",
+    ]
+    for name, a in c["arms"].items():
+        n = len(a["seeds"])
+        lines.append(
+            f"- `{name}`: {n} seeds compared; the loss trace continues the shorter run's in "
+            f"{a['same_loss']} of {n}; every evaluation episode the same in "
+            f"{a['same_episodes']} of {n} (largest difference of mean success "
+            f"{a['max_abs_diff']:.3f})."
+        )
     return lines
 
 
