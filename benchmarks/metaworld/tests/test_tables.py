@@ -90,6 +90,10 @@ def test_missing_and_stale_runs_are_reported():
     tables = build_tables(cfg, records, digests=stale)
     missing = [m for row in tables["table5"][0]["rows"] for m in row["missing"]]
     assert len(missing) == 4
+    assert "over 3 training seeds" in to_markdown(tables)  # every arm has some seeds
+    seed0 = [r for r in _records(cfg) if r["spec"]["seed"] == 0]
+    text = to_markdown(build_tables(cfg, seed0))
+    assert "over 1 (of 3 planned) training seeds" in text
 
 
 def test_bootstrap_delta_brackets_a_clear_gap():

@@ -1066,11 +1066,13 @@ def to_markdown(tables: dict, analysis: dict | None = None) -> str:
     eps = tables["episodes_per_task"]
     lines: list[str] = []
     for t5 in tables["table5"]:
-        n_seeds = len(t5["seeds"])
+        planned = len(t5["seeds"])
+        n_seeds = max((len(r["seeds"]) for r in t5["rows"]), default=0)
+        seeds = f"{n_seeds}" if n_seeds == planned else f"{n_seeds} (of {planned} planned)"
         lines += [
             f"**Table 5 — ablation at r = {t5['ratio']:g}, {t5['steps']} steps "
             f"(warmup {t5['warmup']}, then pruned and full batches).** Success rate, mean ± "
-            f"95% t-interval over {n_seeds} training seeds, {eps} episodes per task and seed; "
+            f"95% t-interval over {seeds} training seeds, {eps} episodes per task and seed; "
             "Δ: Avg minus full-frame (paired: per-seed differences; unpaired: arms resampled "
             "independently).",
             "",
