@@ -1,6 +1,7 @@
 """The smoke configuration end to end (collect, score, train, evaluate, tables) and resume."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -69,6 +70,17 @@ def test_table_command(smoke_run, tmp_path):
     rows = table5["tables"][0]["rows"]
     assert [r["variant"] for r in rows] == list(get_config("smoke").variants)
     assert table5["meta"]["vac_encoders"]
+    # the timing is that of the runs the tables cover, summed from their own JSON
+    covered = [
+        json.loads(f.read_text())
+        for f in (out / "runs").glob("*.json")
+        if json.loads(f.read_text())["run_id"] in {s.run_id for s in get_config("smoke").runs()}
+    ]
+    seconds = table5["meta"]["seconds"]
+    assert seconds["runs"] == len(covered) > 0
+    assert seconds["run_compute"] == pytest.approx(sum(r["seconds"] for r in covered))
+    assert seconds["evaluation"] == pytest.approx(sum(r["eval_seconds"] for r in covered))
+    assert set(table5["meta"]["vac_encoders"]) == {Path(r["cache"]["path"]).name for r in covered}
     arm = next(r for r in rows if r["variant"] == "random")  # runs no other test touches
     assert arm["paired"]["n_seeds"] == 2 and len(arm["paired"]["per_seed"]) == 2
     # the paired figure printed is the one in the JSON

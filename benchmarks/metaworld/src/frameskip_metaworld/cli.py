@@ -456,7 +456,7 @@ def _print_tables(
     analysis = analysis_for(cfg, root)
     json_dir = json_dir or root / "tables"
     json_dir.mkdir(parents=True, exist_ok=True)
-    meta = _table_meta(cfg, root)
+    meta = _table_meta(cfg, root, records)
     head = {"tasks": tables["tasks"], "episodes_per_task": tables["episodes_per_task"]}
     for name in TABLE_FILES:
         if tables.get(name):
@@ -482,7 +482,13 @@ def _print_tables(
     console.print(f"JSON tables in {json_dir}", style="dim")
 
 
-def _table_meta(cfg: BenchConfig, root: Path) -> dict:
+def _table_meta(cfg: BenchConfig, root: Path, records: list[dict]) -> dict:
+    """What the tables were made from. ``seconds`` (summed) and ``vac_encoders`` (cache name ->
+    VAC label) come from the runs of ``cfg`` found among ``records``, not from the last ``run``
+    invocation (which may have been of another configuration sharing OUT), so regenerating the
+    tables from the same runs writes the same JSON."""
+    wanted = {spec.run_id for spec in cfg.runs()}
+    covered = [r for r in records if r.get("run_id") in wanted]
     summary_path = root / "bench.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
     return {
@@ -492,9 +498,16 @@ def _table_meta(cfg: BenchConfig, root: Path) -> dict:
         "demos_per_task": cfg.collect.demos_per_task,
         "seeds": list(cfg.seeds),
         "episodes_per_task": cfg.eval.episodes,
-        "vac_encoders": {k: v.get("label") for k, v in summary.get("caches", {}).items()},
+        "vac_encoders": {
+            Path(r["cache"]["path"]).name: r["cache"].get("vac", {}).get("label")
+            for r in sorted(covered, key=lambda r: r["cache"]["path"])
+        },
         "collection": summary.get("collection"),
-        "seconds": summary.get("seconds"),
+        "seconds": {
+            "runs": len(covered),
+            "run_compute": sum(float(r.get("seconds", 0.0)) for r in covered),
+            "evaluation": sum(float(r.get("eval_seconds", 0.0)) for r in covered),
+        },
         "machine": summary.get("machine"),
     }
 
