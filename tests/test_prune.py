@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 import frameskip
 from frameskip.config import FrameSkipConfig
 from frameskip.cues.avi import action_change, median_filter
+from frameskip.idle import idle_frames, motion_signal
 from frameskip.prune import fill_gaps, forced_mask, target_counts
 from frameskip.segments import Segments
 
@@ -154,18 +155,34 @@ def test_pruning_invariants(actions, ratio, k_min, preset):
     assert np.all(np.diff(kept) > 0)  # sorted and unique
     assert kept.min() >= 0 and kept.max() < t_len
     k_r = t_len if ratio == 1.0 else min(t_len, max(k_min, math.floor(ratio * t_len + 1e-9)))
-    if preset in ("full", "robust"):  # the presets with a forced set
-        seg = Segments.from_lengths([t_len])
+    seg = Segments.from_lengths([t_len])
+    if preset in ("full", "robust", "coverage"):  # the presets with a forced set
         width = config.importance.action_filter
         _, change = action_change(median_filter(actions, seg, width), seg)
+        fraction = config.pruning.action_change_fraction
         forced = np.flatnonzero(
             forced_mask(
-                actions, seg, gripper_dims=(2,), fraction=0.1, transition_tol=0.05, change=change
+                actions,
+                seg,
+                gripper_dims=(2,),
+                fraction=fraction,
+                transition_tol=0.05,
+                change=change,
             )
         )
         assert set(forced.tolist()) <= set(kept.tolist())
         assert {0, t_len - 1} <= set(kept.tolist())
         assert len(kept) == max(k_r, len(forced))
+        strata = k_r - len(forced)
+        if preset == "coverage" and ratio < 1.0 and strata > 0:  # every stratum keeps a frame
+            stratum = (np.arange(t_len) * strata) // t_len
+            assert set(stratum[kept].tolist()) == set(range(strata))
+    elif preset == "idle-trim":  # the frames that are not near-static, whatever the ratio
+        motion = motion_signal(actions, seg, signal="change")
+        idle = idle_frames(motion, seg).mask
+        expected = np.flatnonzero(~idle) if (~idle).any() else np.array([np.argmax(motion)])
+        assert np.array_equal(kept, np.arange(t_len) if ratio == 1.0 else expected)
+        assert kept.size >= 1
     else:
         assert len(kept) == k_r
     again = frameskip.prune(scores, actions, ratio, gripper_dims=[2], config=config)

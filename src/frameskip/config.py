@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from frameskip.cues.tpi import PRIORS
+from frameskip.idle import IDLE_SIGNALS
 from frameskip.selection import SELECTIONS
 from frameskip.validation import check_choice, check_int, check_number
 
@@ -108,9 +109,22 @@ class PruningConfig:
     """If set, fill gaps between consecutive retained frames longer than this (in frames)."""
     seed: int = 0
     """Seed of the random selection (combined with the episode index)."""
+    idle_signal: str = "change"
+    """The ``idle`` selection's motion signal (:mod:`frameskip.idle`): ``change`` for
+    absolute-position actions, ``magnitude`` for delta or velocity actions."""
+    idle_threshold: float = 0.05
+    """A frame is near-static when its motion is at most this fraction of its trajectory's
+    95th-percentile motion (and it lies in a run of ``idle_min_run`` such frames)."""
+    idle_min_run: int = 5
+    """Shortest run of still frames (frames) that counts as idle."""
 
     def validate(self) -> None:
         SELECTIONS.check(self.selection)
+        check_choice("pruning.idle_signal", self.idle_signal, IDLE_SIGNALS)
+        check_number("pruning.idle_threshold", self.idle_threshold, 0.0, 1.0)
+        if self.idle_threshold >= 1.0:
+            raise ValueError(f"pruning.idle_threshold must be < 1, got {self.idle_threshold}")
+        check_int("pruning.idle_min_run", self.idle_min_run, lo=1)
         check_int("pruning.k_min", self.k_min, lo=1)
         check_number("pruning.action_change_fraction", self.action_change_fraction, 0.0, 1.0)
         if self.max_gap is not None:
@@ -175,10 +189,14 @@ class FrameSkipConfig:
         importance = dataclasses.asdict(self.importance)
         if importance["action_filter"] == 1:  # off: hashes as before the option existed
             del importance["action_filter"]
+        pruning = dataclasses.asdict(self.pruning)
+        if self.pruning.selection != "idle":  # unused: hashes as before the options existed
+            for name in ("idle_signal", "idle_threshold", "idle_min_run"):
+                del pruning[name]
         return {
             "scoring_version": SCORING_VERSION,
             "importance": importance,
-            "pruning": dataclasses.asdict(self.pruning),
+            "pruning": pruning,
         }
 
     def hash(self) -> str:
@@ -204,14 +222,29 @@ _PRESETS: dict[str, tuple[ImportanceConfig, PruningConfig]] = {
     "avi+vac+tpi": (ImportanceConfig(gripper_factor=False), _NO_PRESERVE),
     "full": (ImportanceConfig(), PruningConfig()),
     "robust": (ImportanceConfig(action_filter=7), PruningConfig()),
+    "coverage": (
+        ImportanceConfig(),
+        PruningConfig(selection="coverage", action_change_fraction=0.0),
+    ),
+    "idle-trim": (
+        ImportanceConfig(use_vac=False, use_tpi=False, gripper_factor=False),
+        PruningConfig(selection="idle", preserve_transitions=False, k_min=1),
+    ),
 }
 PRESETS: tuple[str, ...] = tuple(_PRESETS)
 
 
 def preset(name: str) -> FrameSkipConfig:
     """Configuration of an ablation variant: random, avi, avi+tpi, avi+vac, avi+vac+tpi, full,
-    or ``robust`` (``full`` with AVI and the forced set's action change computed on
-    median-filtered actions, ``importance.action_filter: 7``; not in the paper)."""
+    and three presets not in the paper:
+
+    - ``robust``: ``full`` with AVI and the forced set's action change computed on
+      median-filtered actions (``importance.action_filter: 7``);
+    - ``coverage``: ``full``'s importance kept *within* an even coverage of each trajectory
+      (``pruning.selection: coverage``; forced: first, last frame and gripper transitions);
+    - ``idle-trim``: every frame that is not near-static, whatever ratio that gives
+      (``pruning.selection: idle``, :mod:`frameskip.idle`); the cheap baseline.
+    """
     check_choice("preset", name, PRESETS)
     importance, pruning = _PRESETS[name]
     return FrameSkipConfig(preset=name, importance=importance, pruning=pruning)

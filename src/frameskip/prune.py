@@ -37,6 +37,7 @@ __all__ = [
     "random_keys",
     "remap",
     "select_views",
+    "stratified_key",
     "target_counts",
 ]
 
@@ -106,14 +107,23 @@ def select_views(
     *,
     k_min: int,
     max_gap: int | None,
+    stratified: bool = False,
+    exact: bool = False,
 ) -> dict[float, RetainedView]:
-    """Retained views for several ratios from one ranking. ``forced`` None means no forced set."""
+    """Retained views for several ratios from one ranking. ``forced`` None means no forced set.
+
+    ``stratified``: per ratio, the non-forced frames are one per stratum
+    (:func:`stratified_key`); ``exact``: every view keeps the forced set alone (at least the
+    top-ranked frame of a trajectory without one), whatever the ratio.
+    """
     ratios = check_ratios(ratios)
     rank = np.zeros(segments.n_frames, dtype=segments.rank_dtype)
     n_forced: np.ndarray | int = 0
+    key = ranking_key
     if any(r < 1.0 for r in ratios):
         key = ranking_key if forced is None else np.where(forced, np.inf, ranking_key)
-        rank = segments.rank_within(key)
+        if not stratified:
+            rank = segments.rank_within(key)
         n_forced = segments.count(forced) if forced is not None else 0
     views = {}
     for ratio in ratios:
@@ -121,7 +131,13 @@ def select_views(
             positions, counts = None, segments.lengths
             indices = segments.t
         else:
-            keep_n = np.maximum(target_counts(segments.lengths, ratio, k_min), n_forced)
+            if exact:
+                keep_n = np.maximum(np.asarray(n_forced, dtype=np.int64), 1)
+            else:
+                keep_n = np.maximum(target_counts(segments.lengths, ratio, k_min), n_forced)
+            if stratified:
+                strata = keep_n - n_forced
+                rank = segments.rank_within(stratified_key(key, forced, segments, strata))
             positions = np.flatnonzero(rank < segments.per_frame(keep_n.astype(rank.dtype)))
             counts = keep_n
             if max_gap is not None:
@@ -134,6 +150,36 @@ def select_views(
             ratio=ratio, indices=indices, offsets=offsets, achieved=counts / segments.lengths
         )
     return views
+
+
+def stratified_key(
+    key: np.ndarray, forced: np.ndarray | None, segments: Segments, strata: np.ndarray
+) -> np.ndarray:
+    """A ranking key (N,) that puts, after the forced frames (+inf in ``key``), the best
+    non-forced frame of each of ``strata[e]`` equal-length strata of trajectory e first.
+
+    Stratum j of a trajectory of T frames holds the frames with ``floor(t * S / T) = j``;
+    its chosen frame is its highest-``key`` non-forced frame (ties to the earlier one). The
+    other frames follow in ``key`` order (they fill strata made only of forced frames).
+    ``key`` must be finite outside the forced set.
+    """
+    n = segments.n_frames
+    free = np.ones(n, dtype=bool) if forced is None else ~forced
+    s = segments.per_frame(np.maximum(np.asarray(strata, dtype=np.int64), 0))
+    stratum = (segments.t * s) // segments.per_frame(segments.lengths)
+    finite = np.where(free, key, 0.0)
+    span = float(np.max(finite) - np.min(finite)) if n else 0.0
+    # one lexicographic sort: trajectory, stratum, key descending, earlier frame first
+    candidates = np.flatnonzero(free & (s > 0))
+    order = np.lexsort(
+        (segments.t[candidates], -finite[candidates], stratum[candidates], segments.seg[candidates])
+    )
+    sorted_c = candidates[order]
+    group = segments.seg[sorted_c] * (np.int64(n) + 1) + stratum[sorted_c]
+    first = np.r_[True, group[1:] != group[:-1]] if sorted_c.size else np.zeros(0, dtype=bool)
+    out = finite.copy()
+    out[sorted_c[first]] += span + 1.0  # above every other non-forced frame
+    return np.where(free, out, np.inf)
 
 
 def prune_batch(
@@ -172,7 +218,16 @@ def prune_batch(
         )
     )
     pcfg = cfg.pruning
-    return select_views(key, forced, segments, ratios, k_min=pcfg.k_min, max_gap=pcfg.max_gap)
+    return select_views(
+        key,
+        forced,
+        segments,
+        ratios,
+        k_min=pcfg.k_min,
+        max_gap=pcfg.max_gap,
+        stratified=strategy.stratified,
+        exact=strategy.exact,
+    )
 
 
 def remap(retained: np.ndarray, t):

@@ -8,6 +8,17 @@ view keeps. :func:`frameskip.prune.select_views` then keeps the top ``K_r`` per 
   set is frame 0, frame T-1, gripper transitions and the ``ceil(fraction * T)`` frames with
   the largest non-zero ``||a_t - a_{t-1}||``.
 - ``random``: the key is a uniform hash of (seed, episode, t); nothing is forced.
+- ``coverage``: the importance within an even coverage of each trajectory. The forced set
+  (as ``importance``'s, with the preset's ``action_change_fraction: 0``: first, last frame,
+  gripper transitions) is kept first; the other ``S = K_r - |F|`` frames are one per
+  equal-length stratum of the trajectory (stratum j holds frames ``t`` with
+  ``floor(t * S / T) = j``), the stratum's highest-importance frame that is not forced. Every
+  stratum holds a kept frame, so no gap between kept frames exceeds ``2 * ceil(T / S) - 1``
+  frames, whereas the top-K of ``importance`` may leave long holes where the score is flat.
+  The key depends on the ratio (:attr:`Selection.stratified`).
+- ``idle``: every frame that is not near-static (:mod:`frameskip.idle`, with the
+  ``pruning.idle_*`` settings), whatever the ratio; a trajectory idle throughout keeps its
+  frame of largest motion (:attr:`Selection.exact`).
 
 Add a strategy with ``@SELECTIONS.register("name")`` on a :class:`Selection`.
 """
@@ -22,6 +33,7 @@ import numpy as np
 
 from frameskip.cues.avi import action_change, action_scale, median_filter
 from frameskip.cues.gripper import gripper_transitions
+from frameskip.idle import idle_frames, motion_signal
 from frameskip.registry import Registry
 from frameskip.segments import Segments, check_finite
 from frameskip.validation import check_actions, check_gripper_dims, check_vector
@@ -52,12 +64,17 @@ class Selection:
     """A named strategy: ``rank(inputs) -> (key (N,), forced (N,) bool or None)``.
 
     ``forces`` says whether it honours ``preserve_transitions`` (so that a caller drawing the
-    forced frames knows whether there are any).
+    forced frames knows whether there are any).  The returned mask is the set every view
+    keeps, whatever ``forces`` says (``idle``'s moving frames).
     """
 
     name: str
     rank: Callable[[SelectionInputs], tuple[np.ndarray, np.ndarray | None]]
     forces: bool
+    stratified: bool = False
+    """Per ratio, the non-forced frames are chosen one per stratum (``coverage``)."""
+    exact: bool = False
+    """Views keep the forced set alone whatever the ratio (at least one frame each)."""
 
 
 SELECTIONS: Registry[Selection] = Registry("pruning.selection")
@@ -171,5 +188,36 @@ def _random_rank(inp: SelectionInputs) -> tuple[np.ndarray, np.ndarray | None]:
     return random_keys(inp.segments, inp.config.pruning.seed), None
 
 
+def _idle_rank(inp: SelectionInputs) -> tuple[np.ndarray, np.ndarray | None]:
+    """Key: the motion (a trajectory idle throughout keeps its largest); kept: moving frames."""
+    segments, pcfg = inp.segments, inp.config.pruning
+    actions = inp.actions
+    dims = None
+    if actions is not None:
+        actions = check_actions(actions)
+        check_finite(actions, segments, "action")
+        dims = check_gripper_dims(inp.gripper_dims, actions.shape[1])
+        scale = inp.scale
+        if scale is None:
+            scale = action_scale(actions, inp.config.importance.action_scaling)
+        if scale is not None:
+            actions = actions / scale
+    motion = motion_signal(
+        actions,
+        segments,
+        signal=pcfg.idle_signal,
+        gripper_dims=dims,
+        change=inp.change if actions is None else None,
+        transitions=inp.transitions,
+        transition_tol=inp.config.importance.gripper_transition_tol,
+    )
+    idle = idle_frames(motion, segments, threshold=pcfg.idle_threshold, min_run=pcfg.idle_min_run)
+    return np.where(np.isfinite(motion), motion, np.finfo(np.float64).max), ~idle.mask
+
+
 SELECTIONS.register("importance")(Selection("importance", _importance_rank, forces=True))
 SELECTIONS.register("random")(Selection("random", _random_rank, forces=False))
+SELECTIONS.register("coverage")(
+    Selection("coverage", _importance_rank, forces=True, stratified=True)
+)
+SELECTIONS.register("idle")(Selection("idle", _idle_rank, forces=False, exact=True))
