@@ -117,6 +117,8 @@ def configure(name: str, **over) -> BenchConfig:
     top = {k: v for k, v in {**over, "seeds": seeds}.items() if v is not None}
     if vac is not None:
         top["vac"] = None if vac in ("none", "off") else vac
+    if "variants" in top and cfg.arms:  # narrows the extra (variant, ratio) arms too
+        top["arms"] = tuple(a for a in cfg.arms if a[0] in top["variants"])
     for section, values in sections.items():
         if values:
             top[section] = dataclasses.replace(getattr(cfg, section), **values)

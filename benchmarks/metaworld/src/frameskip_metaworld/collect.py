@@ -12,7 +12,10 @@ For each task, demonstration ``k`` tries variant seeds ``seed + k, ...`` until
   ``jitter_scale`` in a random direction and back, then the expert corrects from where the
   hand is);
 * ends ``tail`` steps after the first success, the tail being a scripted release: the
-  gripper opens for 3 steps, then the hand retreats upward with the gripper open.
+  gripper opens for 3 steps, then the hand retreats upward with the gripper open;
+* optionally idles the way a teleoperator's recording does (``idle_head``: the operator
+  waits before starting, ``idle_hold``: the hand holds still after the release tail before
+  the recording stops), both zero-xyz commands with the gripper held, seeded.
 
 Each attempt is first simulated without rendering; with ``video`` only successful ones are
 replayed (deterministically, same seed) with the camera on; without it nothing is rendered
@@ -101,6 +104,8 @@ class Demo:
         pauses: (start frame, length) of inserted pauses.
         slow: (start frame, length, speed factor) of slow segments.
         jitters: (start frame, length) of corrective jitters.
+        idle_head: (start frame, length) of the idle head (empty without one).
+        idle_hold: (start frame, length) of the hold after the release tail.
     """
 
     task: str
@@ -115,6 +120,8 @@ class Demo:
     pauses: list[tuple[int, int]] = field(default_factory=list)
     slow: list[tuple[int, int, float]] = field(default_factory=list)
     jitters: list[tuple[int, int]] = field(default_factory=list)
+    idle_head: list[tuple[int, int]] = field(default_factory=list)
+    idle_hold: list[tuple[int, int]] = field(default_factory=list)
 
     @property
     def length(self) -> int:
@@ -185,6 +192,21 @@ class _Segments:
         return clean
 
 
+def _operator_step(segments: _Segments, policy, obs, t: int, last_grip: float, rng):
+    """Before success: ``(clean, executed, expert steps counted)`` of step ``t`` — a running
+    teleoperation-like segment's action, else the expert's (with xyz noise when executed)."""
+    segments.maybe_start(t)
+    was_slow = segments.kind == "slow" and segments.left > 0
+    clean = segments.action(policy.get_action, obs, last_grip)
+    if clean is not None:
+        return clean, clean, int(was_slow)
+    clean = np.clip(np.asarray(policy.get_action(obs), dtype=np.float64), -1, 1)
+    executed = clean.copy()
+    if segments.spec.noise > 0:
+        executed[:3] += rng.normal(0.0, segments.spec.noise, size=3)
+    return clean, np.clip(executed, -1, 1), 1
+
+
 def rollout_expert(env, task: str, seed: int, spec: CollectSpec, *, render: bool) -> Demo:
     """Run the scripted expert on variant ``seed`` (see the module docstring)."""
     rng = noise_rng(task, seed)
@@ -193,31 +215,9 @@ def rollout_expert(env, task: str, seed: int, spec: CollectSpec, *, render: bool
     obs = reset_variant(env, seed)
     segments = _Segments(spec, rng)
     states, actions, images, success, grasp, touching = [], [], [], [], [], []
-    success_step = None
-    expert_steps = 0
-    last_grip = 0.0
-    t = 0
-    while True:
-        if success_step is None:
-            segments.maybe_start(t)
-            was_slow = segments.kind == "slow" and segments.left > 0
-            clean = segments.action(policy.get_action, obs, last_grip)
-            if clean is not None:
-                executed = clean
-                expert_steps += int(was_slow)
-            else:
-                clean = np.clip(np.asarray(policy.get_action(obs), dtype=np.float64), -1, 1)
-                executed = clean.copy()
-                if spec.noise > 0:
-                    executed[:3] += rng.normal(0.0, spec.noise, size=3)
-                executed = np.clip(executed, -1, 1)
-                expert_steps += 1
-        else:
-            k = t - success_step - 1
-            dz = 0.0 if k < RELEASE_OPEN_STEPS else RETREAT_DZ
-            clean = np.array([0.0, 0.0, dz, -1.0])
-            executed = clean
-        last_grip = float(clean[3])
+
+    def step(clean: np.ndarray, executed: np.ndarray) -> None:
+        nonlocal obs
         states.append(obs.astype(np.float32))
         actions.append(clean.astype(np.float32))
         if render:
@@ -227,6 +227,33 @@ def rollout_expert(env, task: str, seed: int, spec: CollectSpec, *, render: bool
         success.append(bool(info["success"]))
         grasp.append(bool(info.get("grasp_success", 0.0)))
         touching.append(sim_touching(env))
+
+    def hold(bounds: tuple[int, int], grip: float) -> list[tuple[int, int]]:
+        """Zero-xyz steps with the gripper command held (drawn only when set)."""
+        if max(bounds) == 0:
+            return []
+        start, n = len(actions), int(rng.integers(bounds[0], bounds[1] + 1))
+        still = np.array([0.0, 0.0, 0.0, grip])
+        for _ in range(n):
+            step(still, still)
+        return [(start, n)] if n else []
+
+    success_step = None
+    expert_steps = 0
+    last_grip = 0.0
+    idle_head = hold(spec.idle_head, last_grip)
+    t = len(actions)
+    while True:
+        if success_step is None:
+            clean, executed, counted = _operator_step(segments, policy, obs, t, last_grip, rng)
+            expert_steps += counted
+        else:
+            k = t - success_step - 1
+            dz = 0.0 if k < RELEASE_OPEN_STEPS else RETREAT_DZ
+            clean = np.array([0.0, 0.0, dz, -1.0])
+            executed = clean
+        last_grip = float(clean[3])
+        step(clean, executed)
         if success_step is None and success[-1]:
             success_step = t
         t += 1
@@ -234,6 +261,7 @@ def rollout_expert(env, task: str, seed: int, spec: CollectSpec, *, render: bool
             break
         if success_step is None and expert_steps >= spec.max_steps:
             break
+    idle_hold = hold(spec.idle_hold, -1.0) if success_step is not None else []
     return Demo(
         task=task,
         seed=int(seed),
@@ -247,6 +275,8 @@ def rollout_expert(env, task: str, seed: int, spec: CollectSpec, *, render: bool
         pauses=segments.pauses,
         slow=segments.slow,
         jitters=segments.jitters,
+        idle_head=idle_head,
+        idle_hold=idle_hold,
     )
 
 
@@ -376,7 +406,7 @@ def collect(
     """
     spec.validate()
     out = Path(out)
-    key = digest(dataclasses.asdict(spec))
+    key = digest(spec.key())
     meta = out / COLLECTION_FILE
     if meta.is_file() and not force:
         existing = Collection.load(out)
@@ -549,6 +579,7 @@ def _write_episode(dataset, demo: Demo, cam: str | None, episode_index: int) -> 
         dataset.add_frame(frame)
     dataset.save_episode()
     events, sources = stage_events(demo.success, demo.grasp_info, demo.touching, demo.actions[:, 3])
+    idle_runs = {"idle_head": demo.idle_head, "idle_hold": demo.idle_hold}
     return {
         "episode_index": episode_index,
         "task": demo.task,
@@ -561,6 +592,8 @@ def _write_episode(dataset, demo: Demo, cam: str | None, episode_index: int) -> 
         "pauses": [list(p) for p in demo.pauses],
         "slow": [list(p) for p in demo.slow],
         "jitters": [list(p) for p in demo.jitters],
+        # only when recorded, so collections without them read as before
+        **{k: [list(p) for p in v] for k, v in idle_runs.items() if v},
     }
 
 

@@ -156,6 +156,10 @@ class CollectSpec:
         fps: dataset frame rate (Meta-World steps at 80 Hz: 5 MuJoCo steps of 2.5 ms).
         annotate_fraction: share of episodes (at least one) whose stage events are written
             as stage annotations for the GMM progress prior.
+        idle_head: (min, max) steps the operator waits before starting (zero xyz, the
+            gripper command held at its initial value); (0, 0) records none.
+        idle_hold: (min, max) steps the hand holds still after the release tail (zero
+            xyz, the gripper open) before the recording stops; (0, 0) records none.
     """
 
     tasks: tuple[str, ...] = DEFAULT_TASKS
@@ -177,6 +181,17 @@ class CollectSpec:
     camera: str = "corner2"
     fps: int = 80
     annotate_fraction: float = 0.05
+    idle_head: tuple[int, int] = (0, 0)
+    idle_hold: tuple[int, int] = (0, 0)
+
+    def key(self) -> dict:
+        """The settings that identify a collection; the idle head and hold only when set,
+        so collections made before they existed keep their identity."""
+        data = dataclasses.asdict(self)
+        for name in ("idle_head", "idle_hold"):
+            if tuple(data[name]) == (0, 0):
+                del data[name]
+        return data
 
     def validate(self) -> None:
         if not self.tasks:
@@ -188,10 +203,13 @@ class CollectSpec:
         rates = (self.noise, self.pause_rate, self.slow_rate, self.jitter_rate, self.tail)
         if min(rates) < 0:
             raise ValueError("collect.noise, pause_rate, slow_rate, jitter_rate, tail must be >= 0")
-        for name in ("pause_len", "slow_len", "jitter_len"):
+        for name, least in (("pause_len", 1), ("slow_len", 1), ("jitter_len", 1)) + (
+            ("idle_head", 0),
+            ("idle_hold", 0),
+        ):
             lo, hi = getattr(self, name)
-            if not 1 <= lo <= hi:
-                raise ValueError(f"collect.{name} must be (min, max) with 1 <= min <= max")
+            if not least <= lo <= hi:
+                raise ValueError(f"collect.{name} must be (min, max) with {least} <= min <= max")
         lo, hi = self.slow_speed
         if not 0 < lo <= hi <= 1:
             raise ValueError("collect.slow_speed must be (min, max) with 0 < min <= max <= 1")
@@ -204,7 +222,10 @@ class CollectSpec:
 
     @property
     def regime(self) -> str:
-        """``scripted``, or ``teleop-like`` (pauses, slow segments or jitters)."""
+        """``scripted``, ``teleop-like`` (pauses, slow segments or jitters) or
+        ``idle-heavy`` (teleoperation-like with an idle head or hold)."""
+        if max(self.idle_head) > 0 or max(self.idle_hold) > 0:
+            return "idle-heavy"
         teleop = self.pause_rate > 0 or self.slow_rate > 0 or self.jitter_rate > 0
         return "teleop-like" if teleop else "scripted"
 
@@ -352,6 +373,9 @@ class BenchConfig:
         reading: apply the pre-registered reading of the converged study
             (:func:`frameskip_metaworld.tables.preregistered_reading`) to the curves;
             it does not change any run.
+        arms: further ``(variant, ratio)`` cells run at every budget and seed beside
+            ``variants`` at ``pruned_ratio`` (the success-retention curve of the trade-off
+            study); each ratio must be in ``cache_ratios``.
     """
 
     name: str = "default"
@@ -379,6 +403,7 @@ class BenchConfig:
     warmup: int | None = None
     first_checkpoint: int = 0
     reading: bool = False
+    arms: tuple[tuple[str, float], ...] = ()
 
     def _check_schedule(self) -> None:
         """Counts >= 1, the pruned ratio in (0, 1), a non-empty pruned : full pattern."""
@@ -427,7 +452,9 @@ class BenchConfig:
                 f"first_checkpoint must be in [0, {min(self.budgets)}] (the smallest budget), "
                 f"got {self.first_checkpoint}"
             )
-        needed = {self.pruned_ratio, *self.sweep_ratios}
+        for variant, _ in self.arms:
+            parse_variant(variant)
+        needed = {self.pruned_ratio, *self.sweep_ratios, *(r for _, r in self.arms)}
         missing = sorted(r for r in needed if r < 1.0 and r not in self.cache_ratios)
         if missing:
             raise ValueError(f"ratios {missing} are trained on but not in cache_ratios")
@@ -441,7 +468,8 @@ class BenchConfig:
             return True
         if self.vac is None or self.vac.startswith("column:"):
             return False
-        names = [*self.variants, self.sweep_variant] if self.sweep_ratios else self.variants
+        names = [*self.variants, self.sweep_variant] if self.sweep_ratios else [*self.variants]
+        names += [v for v, _ in self.arms]
         for name in names:
             base, over = parse_variant(name)
             if name != FULL_FRAME:
@@ -488,6 +516,8 @@ class BenchConfig:
             for seed in self.seeds_for(steps):
                 for variant in self.variants:
                     add(variant, self.pruned_ratio, steps, seed)
+                for variant, ratio in self.arms:
+                    add(variant, ratio, steps, seed)
         for steps in self.sweep_budgets:
             for seed in self.seeds_for(steps):
                 for ratio in self.sweep_ratios:
@@ -498,7 +528,7 @@ class BenchConfig:
 
     # -- identity ----------------------------------------------------------------------------
     def collect_key(self) -> dict:
-        return dataclasses.asdict(self.collect_spec())
+        return self.collect_spec().key()
 
     def result_key(self) -> dict:
         """Settings that change a run's result besides its :class:`RunSpec` and the data."""
@@ -617,6 +647,71 @@ def _converged_long() -> BenchConfig:
     )
 
 
+IDLE_TRIM = "idle-trim"
+"""The cheap baseline: every frame that is not near-static (:mod:`frameskip.idle`). Its view
+is the same at every nominal ratio; its runs use the view stored at ``pruned_ratio`` (the
+ratio in their run id) and report the achieved ratio."""
+
+TRADEOFF_RATIOS: tuple[float, ...] = (0.05, 0.1)
+"""The aggressive ratios of the trade-off study (r = 0.2 comes from the converged study)."""
+D1_IDLE_TRIM_RATIO = 0.92
+"""``idle-trim``'s achieved ratio on D1 (0.916: 8.4% of D1's frames are near-static, all in
+pauses), measured on the collection before the runs; ``random`` runs there as its matched
+control."""
+D4_IDLE_TRIM_RATIO = 0.3
+"""``idle-trim``'s achieved ratio on D4, measured on the collection before the runs."""
+
+
+def _tradeoff() -> BenchConfig:
+    """The success-retention curve on D1 (docs/results.md §11): ``random``, ``full`` and
+    ``coverage`` at r = 0.05 and 0.1, ``coverage`` at 0.2, ``idle-trim`` at its own ratio and
+    ``random`` at idle-trim's ratio (its matched control), beside the converged study's
+    full-frame, ``random`` and ``full`` at 0.2, whose runs it reuses (the same training,
+    evaluation and seeds, so the same run digests). 8 paired seeds first."""
+    conv = _converged()
+    # ``full`` keeps 0.119 of D1 at both 0.05 and 0.1 (its forced set alone exceeds K_r), so
+    # the two views are the same frames: it runs at 0.1 only.
+    arms = [(v, r) for r in TRADEOFF_RATIOS for v in ("random", "coverage")] + [("full", 0.1)]
+    arms += [("coverage", 0.2), (IDLE_TRIM, 0.2), ("random", D1_IDLE_TRIM_RATIO)]
+    return conv.replace(
+        name="tradeoff",
+        variants=(FULL_FRAME, "random", "full"),
+        arms=tuple(arms),
+        cache_ratios=(0.05, 0.1, 0.2, 0.3, 0.5, D1_IDLE_TRIM_RATIO, 1.0),
+        seeds=tuple(range(8)),
+        reading=False,
+    )
+
+
+IDLE_HEAVY = dataclasses.replace(
+    TELEOP_LIKE,
+    pause_rate=1.5,
+    pause_len=(20, 80),
+    idle_head=(40, 160),
+    idle_hold=(80, 200),
+)
+"""D4's collection: D1's tasks, experts and teleoperation-like segments, made idle the way
+real teleoperation is: an idle head before the operator starts (40-160 steps), a hold after
+the release (80-200 steps) and longer, more frequent pauses (20-80 steps, 1.5 per 80 steps)."""
+
+
+def _idle() -> BenchConfig:
+    """D4, idle-heavy: full-frame, ``random``, ``full`` and ``coverage`` at r = 0.2,
+    ``idle-trim`` at its own ratio and ``random`` at idle-trim's ratio; 12,000 steps as §10,
+    evaluation horizon 400 (an idle head of up to 160 steps plus the task), 8 paired seeds."""
+    conv = _converged()
+    return conv.replace(
+        name="idle",
+        collect=IDLE_HEAVY,
+        eval=dataclasses.replace(conv.eval, horizon=400),
+        variants=(FULL_FRAME, "random", "full", "coverage", IDLE_TRIM),
+        arms=(("random", D4_IDLE_TRIM_RATIO),),
+        cache_ratios=(0.1, 0.2, D4_IDLE_TRIM_RATIO, 1.0),
+        seeds=tuple(range(8)),
+        reading=False,
+    )
+
+
 CONFIGS: dict[str, BenchConfig] = {
     "default": BenchConfig(),
     "smoke": _smoke(),
@@ -625,6 +720,8 @@ CONFIGS: dict[str, BenchConfig] = {
     "image": _image(),
     "converged": _converged(),
     "converged-long": _converged_long(),
+    "tradeoff": _tradeoff(),
+    "idle": _idle(),
 }
 
 

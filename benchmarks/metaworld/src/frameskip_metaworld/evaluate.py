@@ -15,6 +15,10 @@ episode succeeds as soon as ``info["success"]`` holds (Meta-World's convention) 
 after the task's horizon: 1.5x the longest demonstration's steps to success by default,
 capped at 200 (:func:`task_horizons`), so a failing episode does not cost more
 simulation than needed.
+
+Every episode also records ``first_move``: the step of the first executed command whose
+xyz norm exceeds :data:`MOVE_THRESHOLD` (the horizon if the hand never moves), which is
+how long a policy trained on idle-heavy data waits before it starts.
 """
 
 from __future__ import annotations
@@ -30,6 +34,10 @@ from frameskip_metaworld.config import EvalSpec
 from frameskip_metaworld.sim import close_env, make_env, render_upright, reset_variant
 
 logger = logging.getLogger(__name__)
+
+MOVE_THRESHOLD = 0.1
+"""An executed command moves the hand when its xyz norm exceeds this (a tenth of the
+action bound)."""
 
 
 def task_horizons(spec: EvalSpec, episodes: Sequence[dict]) -> dict[str, int]:
@@ -74,6 +82,12 @@ class EnvPool:
         self._envs.clear()
 
 
+def _note_first_move(first_move: np.ndarray, j: int, t: int, command, horizon: int) -> None:
+    """Record step ``t`` as episode ``j``'s first move if none was and ``command`` moves."""
+    if first_move[j] == horizon and np.linalg.norm(command[:3]) > MOVE_THRESHOLD:
+        first_move[j] = t
+
+
 def evaluate_task(
     policy,
     task: str,
@@ -86,7 +100,8 @@ def evaluate_task(
 ) -> dict:
     """Run ``spec.episodes`` episodes of ``task`` for at most ``horizon`` steps each (default
     ``spec.horizon``); returns ``{"success": [bool] (episodes,), "steps": [int] (steps to
-    success or the horizon), "seeds": [int], "horizon": int, "seconds": float}``."""
+    success or the horizon), "first_move": [int] (steps before the first moving command,
+    the horizon if none), "seeds": [int], "horizon": int, "seconds": float}``."""
     import torch
 
     own_pool = pool is None
@@ -101,6 +116,7 @@ def evaluate_task(
     seeds = [spec.seed + j for j in range(spec.episodes)]
     success = np.zeros(spec.episodes, dtype=bool)
     steps = np.full(spec.episodes, horizon, dtype=np.int64)
+    first_move = np.full(spec.episodes, horizon, dtype=np.int64)
     chunk = policy.chunk
     execute = min(spec.execute, chunk)
     try:
@@ -137,7 +153,9 @@ def evaluate_task(
                     ).numpy()
                     plan[live] = acts[[rows[i] for i in live], :execute]
                 for i in live:
-                    o, _, _, _, info = envs[i].step(plan[i, t % execute])
+                    command = plan[i, t % execute]
+                    _note_first_move(first_move, group[i], t, command, horizon)
+                    o, _, _, _, info = envs[i].step(command)
                     obs[i] = o
                     if info["success"]:
                         active[i] = False
@@ -149,6 +167,7 @@ def evaluate_task(
     return {
         "success": success.tolist(),
         "steps": steps.tolist(),
+        "first_move": first_move.tolist(),
         "seeds": seeds,
         "horizon": horizon,
         "seconds": time.perf_counter() - start,

@@ -64,6 +64,8 @@ def frameskip_config(variant: str, cfg: BenchConfig, seed: int = 0):
         data["importance"]["tpi_prior"] = "gmm"
     if base.pruning.selection == "random":
         data["pruning"]["seed"] = int(seed)
+    if base.pruning.selection == "idle":  # Meta-World's actions are xyz deltas
+        data["pruning"]["idle_signal"] = "magnitude"
     for section, values in overrides.items():
         data[section].update(values)
     return FrameSkipConfig.from_dict(data)

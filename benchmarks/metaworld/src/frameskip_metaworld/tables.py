@@ -47,7 +47,10 @@ CONFIDENCE = 0.95
 BOOTSTRAP = 4000
 EVENT_WINDOW = 2
 PHASES = ("approach", "carry", "release")
-SEGMENTS = ("pauses", "slow", "jitters")
+SEGMENTS = ("pauses", "slow", "jitters", "idle_head", "idle_hold")
+TOP_SHARE = 0.1
+"""The concentration of the remap's sampling weight is the share of pruned samples drawn to
+the top this-share of retained frames (by weight); an even spread gives this share."""
 """Teleoperation-like segments recorded per episode (``collection.json``)."""
 K_MIN = PruningConfig().k_min
 
@@ -687,6 +690,7 @@ def retention_analysis(
         sampled = np.zeros(len(PHASES))
         n_kept = n_frames = 0
         largest: list[int] = []
+        weights: list[np.ndarray] = []
         segments = {k: np.zeros(3) for k in SEGMENTS}  # frames, retained, sampled
         for ep in episodes:
             length = int(ep["length"])
@@ -699,6 +703,7 @@ def retention_analysis(
             gaps = np.diff(np.concatenate([[-1], retained]))
             largest.append(int(max(gaps.max(), length - 1 - retained[-1])))
             gaps[-1] += length - 1 - retained[-1]  # frames past the last one remap to it
+            weights.append(gaps)
             frames += np.bincount(phase, minlength=len(PHASES))
             kept += np.bincount(phase[retained], minlength=len(PHASES))
             sampled += np.bincount(phase[retained], weights=gaps, minlength=len(PHASES))
@@ -726,6 +731,7 @@ def retention_analysis(
             },
             "achieved": n_kept / max(n_frames, 1),
             "largest_gap_mean": float(np.mean(largest)),
+            "top_sample_share": sample_concentration(weights),
             "segment_share": {
                 kind: {
                     "frames": float(v[0] / max(n_frames, 1)),
@@ -737,6 +743,20 @@ def retention_analysis(
             },
         }
     return out
+
+
+def sample_concentration(weights: Sequence[np.ndarray], top: float = TOP_SHARE) -> float:
+    """Share of the remap's samples that go to the top ``top`` share of retained frames.
+
+    ``weights``: per episode, (K,) the number of frames each retained frame is drawn for
+    (the gap before it, the last one also the frames after it). With every frame retained,
+    or an even spread, the result is about ``top``; 1.0 means all samples go to them.
+    """
+    w = np.sort(np.concatenate([np.asarray(x, dtype=np.float64) for x in weights]))[::-1]
+    if w.size == 0 or w.sum() <= 0:
+        return float("nan")
+    n_top = max(1, math.ceil(top * w.size - 1e-9))
+    return float(w[:n_top].sum() / w.sum())
 
 
 def uniform_near_event(
