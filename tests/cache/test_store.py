@@ -418,3 +418,20 @@ def test_headers_level_reads_no_array_content_and_structure_checks_the_episode_t
             Cache.load(cache_copy, verify=level)
     with pytest.raises(CacheError, match="episodes.npy is not strictly ascending"):
         opened.verify("structure")
+
+
+@pytest.mark.parametrize("preset", ["coverage", "idle-trim"])
+def test_caches_of_the_new_selections_verify_and_add_ratios(memory_source, tmp_path, preset):
+    """The count check knows each selection's rule: ``coverage`` keeps max(K_r, |F|),
+    ``idle-trim`` the same moving frames at every ratio; a count off by one is refused."""
+    cache = Cache.build(memory_source, config=preset, ratios=[0.1, 0.2, 1.0], out=tmp_path / "c")
+    again = Cache.load(tmp_path / "c", verify="full").with_ratios([0.3], persist=True)
+    counts = {r: np.diff(np.asarray(again.retained_global(r)[1])) for r in again.ratios}
+    if preset == "idle-trim":
+        assert np.array_equal(counts[0.1], counts[0.2]) and np.array_equal(counts[0.1], counts[0.3])
+    reloaded, original = results(Cache.load(tmp_path / "c")), results(cache)
+    assert all(np.array_equal(reloaded[k], original[k]) for k in original)
+    # episode 0 keeps one frame fewer at 0.2 and episode 1 one more (same sizes)
+    resave(tmp_path / "c", "ratios/r0.2/offsets", lambda v: np.r_[v[:1], v[1:2] - 1, v[2:]])
+    with pytest.raises(CacheError, match="retained frames, which the pruning rule does not"):
+        Cache.load(tmp_path / "c", verify="structure")

@@ -44,6 +44,7 @@ from frameskip.fileid import FileIdentity, OpenFiles
 from frameskip.prune import RetainedView, prune_batch, target_counts
 from frameskip.scoring import FrameScores
 from frameskip.segments import Segments
+from frameskip.selection import SELECTIONS, has_forced_set
 from frameskip.sources.base import diff_fingerprint_details, fingerprint_from_details
 from frameskip.validation import check_ratio
 
@@ -623,7 +624,9 @@ def _check_counts(cache: Cache, ratio, counts, name: str, pruning, forced) -> No
         target = target_counts(lengths, ratio, pruning.k_min)
         if pruning.max_gap is not None:  # gap filling adds frames, up to the whole episode
             bad = (counts < np.minimum(target, lengths)) | (counts > lengths)
-        elif pruning.selection == "importance" and pruning.preserve_transitions:
+        elif SELECTIONS[pruning.selection].exact:  # the same kept set at every ratio
+            bad = (counts < 1) | (counts > lengths) | (counts != forced)
+        elif has_forced_set(cache.config):
             bad = counts != np.maximum(target, forced)
         else:
             bad = counts != target
@@ -670,13 +673,17 @@ def _check_summary(cache: Cache, ratio: float, counts: np.ndarray, achieved: np.
 
 def _forced_sizes(cache: Cache, k_min: int) -> np.ndarray:
     """Per episode, the forced-set size implied by the views: an episode keeps
-    max(K_r, |F|) frames at every ratio, so any count above K_r is |F|."""
+    max(K_r, |F|) frames at every ratio, so any count above K_r is |F|. For a selection that
+    keeps its set whatever the ratio (``idle``), the count of the first pruned view."""
     lengths = np.asarray(cache.lengths)
     forced = np.zeros(lengths.size, dtype=np.int64)
+    exact = SELECTIONS[cache.config.pruning.selection].exact
     for ratio, arrays in cache._ratio_arrays.items():
         if ratio == 1.0 or not arrays.stored:
             continue
         counts = np.diff(np.asarray(arrays.offsets))
+        if exact:
+            return counts
         target = target_counts(lengths, ratio, k_min)
         forced = np.maximum(forced, np.where(counts > target, counts, 0))
     return forced
