@@ -120,6 +120,28 @@ def test_configs_build(name):
     assert get_config(name).runs()
 
 
+def test_tradeoff_command(smoke_run, tmp_path):
+    from click.testing import CliRunner
+    from frameskip_metaworld.cli import bench
+
+    out, _ = smoke_run
+    png = tmp_path / "tradeoff.png"
+    args = ["tradeoff", "--config", "smoke", "--out", str(out), "--json-dir", str(tmp_path)]
+    res = CliRunner().invoke(bench, [*args, "--plot", str(png)])
+    assert res.exit_code == 0, res.output
+    data = json.loads((tmp_path / "tradeoff.json").read_text())
+    (entry,) = data["entries"]
+    labels = [a["label"] for a in entry["arms"]]
+    assert labels[0] == "full-frame" and "full@0.2" in labels and "random@0.2" in labels
+    full = next(a for a in entry["arms"] if a["label"] == "full@0.2")
+    assert full["random_match"] == "random@0.2" and 0.15 < full["achieved"] < 0.3
+    assert full["paired"][-1]["n_seeds"] == 2 and full["first_move_median"] is not None
+    assert set(data["analysis"]["arms"]) >= {"full@0.2", "random@0.2"}
+    assert 0 <= data["analysis"]["near_static"]["share"] < 1
+    assert "| full@0.2 |" in res.output and "top-10% share" in res.output
+    assert png.stat().st_size > 10_000
+
+
 def test_events_can_be_rederived(smoke_run, tmp_path):
     import shutil
 

@@ -584,3 +584,65 @@ def _config_from_dict(data: dict, fallback: BenchConfig) -> BenchConfig:
         )
     except (KeyError, TypeError, ValueError):
         return fallback
+
+
+@bench.command("tradeoff")
+@config_option
+@out_option
+@click.option(
+    "--json-dir", type=click.Path(file_okay=False), help="Where tradeoff.json goes [OUT/tables]."
+)
+@click.option("--seeds", callback=lambda c, p, v: _ints(v), help="Training seeds covered.")
+@click.option("--plot", type=click.Path(dir_okay=False), help="Draw success against retention.")
+@click.option(
+    "--beside",
+    "beside",
+    multiple=True,
+    type=click.Path(dir_okay=False, exists=True),
+    help="Another configuration's tradeoff.json, drawn as a further panel of --plot.",
+)
+def tradeoff_cmd(config_name, out, json_dir, seeds, plot, beside):
+    """The trade-off study's table (every (variant, ratio) arm against full-frame, a matched
+    random and idle-trim), its pre-registered reading (docs/results.md §11.1) and where the
+    retained frames fall; writes tradeoff.json and prints the markdown made from it."""
+    from frameskip_metaworld.runner import expected_digests, load_records
+    from frameskip_metaworld.tables import _index
+    from frameskip_metaworld.tradeoff import (
+        analysis_markdown,
+        build_tradeoff,
+        plot_tradeoff,
+        tradeoff_analysis,
+        tradeoff_markdown,
+    )
+
+    _quiet_logs()
+    root = _default_out(config_name, out)
+    cfg = get_config(config_name)
+    if seeds is not None:
+        cfg = cfg.replace(seeds=tuple(range(seeds[0])) if len(seeds) == 1 else seeds)
+    records = load_records(root)
+    if not records:
+        raise click.ClickException(f"no finished runs under {root / 'runs'}")
+    entries = build_tradeoff(cfg, _index(records, expected_digests(cfg, root)))
+    analysis = tradeoff_analysis(cfg, root)
+    target = Path(json_dir) if json_dir else root / "tables"
+    target.mkdir(parents=True, exist_ok=True)
+    meta = _table_meta(cfg, root, records)
+    write_json_atomic(
+        target / "tradeoff.json", {"meta": meta, "entries": entries, "analysis": analysis}
+    )
+    stored = json.loads((target / "tradeoff.json").read_text())
+    title = {"tradeoff": "D1", "idle": "D4"}.get(cfg.name, cfg.name)
+    lines = tradeoff_markdown(stored["entries"], title)
+    if stored["analysis"]:
+        lines += analysis_markdown(stored["analysis"], title)
+    click.echo("\n".join(lines))
+    if plot:
+        panels = [(title, stored["entries"][-1])]
+        for other in beside:
+            data = json.loads(Path(other).read_text())
+            name = data["meta"]["config"]
+            panels.append(({"tradeoff": "D1", "idle": "D4"}.get(name, name), data["entries"][-1]))
+        plot_tradeoff(panels, plot)
+        console.print(f"success against retention plotted to {plot}", style="dim")
+    console.print(f"JSON in {target / 'tradeoff.json'}", style="dim")

@@ -1,0 +1,158 @@
+"""The trade-off study's tables and reading (frameskip_metaworld.tradeoff), on synthetic runs
+whose per-seed differences are known."""
+
+import numpy as np
+import pytest
+from frameskip_metaworld.config import (
+    FULL_FRAME,
+    IDLE_TRIM,
+    BenchConfig,
+    CollectSpec,
+    EvalSpec,
+    RunSpec,
+    get_config,
+)
+from frameskip_metaworld.tradeoff import (
+    arm_cells,
+    arm_label,
+    build_tradeoff,
+    matched_random,
+    plot_tradeoff,
+    tradeoff_markdown,
+)
+
+TASKS = ("pick-place-v3", "assembly-v3")
+EPISODES = 40
+FRAMES = 1000
+
+
+def _cfg(seeds=(0, 1, 2, 3)) -> BenchConfig:
+    return BenchConfig(
+        collect=CollectSpec(tasks=TASKS),
+        eval=EvalSpec(episodes=EPISODES),
+        variants=(FULL_FRAME, "random", "full"),
+        arms=(("coverage", 0.1), ("random", 0.1), (IDLE_TRIM, 0.2), ("random", 0.3)),
+        cache_ratios=(0.1, 0.2, 0.3, 1.0),
+        budgets=(300,),
+        checkpoints=3,
+        sweep_ratios=(),
+        sweep_budgets=(),
+        seeds=seeds,
+        vac=None,
+    )
+
+
+ACHIEVED = {"random@0.1": 0.1, "coverage@0.1": 0.1, "full@0.2": 0.2, "random@0.2": 0.2}
+ACHIEVED.update({IDLE_TRIM: 0.27, "random@0.3": 0.3})
+
+
+def _record(spec: RunSpec, cfg: BenchConfig, rate_at) -> dict:
+    """A run whose success at checkpoint m is ``rate_at(m)`` on every task (first k episodes
+    succeed), with the achieved ratio of its arm."""
+    label = arm_label(spec.variant, spec.ratio)
+    checkpoints = []
+    for m in cfg.checkpoint_steps(spec.steps):
+        k = int(round(rate_at(m) * EPISODES))
+        eps = {
+            t: {"success": [True] * k + [False] * (EPISODES - k), "first_move": [3] * EPISODES}
+            for t in TASKS
+        }
+        checkpoints.append({"step": m, "episodes": eps})
+    final = checkpoints[-1]["episodes"]
+    kept = int(FRAMES * (1.0 if spec.variant == FULL_FRAME else ACHIEVED[label]))
+    return {
+        "run_id": spec.run_id,
+        "digest": "x",
+        "spec": spec.key(),
+        "success": {t: float(np.mean(e["success"])) for t, e in final.items()},
+        "episodes": final,
+        "checkpoints": checkpoints,
+        "cache": {"achieved": {"kept_frames": kept}},
+        "data": {"frames": FRAMES},
+    }
+
+
+def _index(cfg, effect):
+    """Runs where an arm's success is 0.5 + its effect (per seed: + 0.025 * seed noise)."""
+    out = {}
+    for spec in cfg.runs():
+        label = arm_label(spec.variant, spec.ratio)
+        base = 0.5 + 0.025 * (spec.seed % 2)
+        shift = effect.get(label, 0.0) + (0.025 * (spec.seed % 3 - 1) if label in effect else 0.0)
+        out[spec.run_id] = _record(spec, cfg, lambda m, b=base, s=shift: b + s)
+    return out
+
+
+def test_arm_cells_put_full_frame_first_then_ratios():
+    cells = arm_cells(_cfg())
+    assert cells[0] == (FULL_FRAME, 1.0)
+    assert ("coverage", 0.1) in cells and ("full", 0.2) in cells and (IDLE_TRIM, 0.2) in cells
+    assert [r for _, r in cells[1:]] == sorted(r for _, r in cells[1:])
+
+
+def test_the_studys_configs_reuse_the_converged_runs_and_match_their_settings():
+    tradeoff, converged = get_config("tradeoff"), get_config("converged")
+    assert tradeoff.result_key() == converged.result_key()
+    shared = {s.run_id for s in tradeoff.runs()} & {s.run_id for s in converged.runs()}
+    assert {"full-frame-r1-w0-s12000-seed0", "full-r0.2-w600-s12000-seed7"} <= shared
+    idle = get_config("idle")
+    assert idle.collect.regime == "idle-heavy" and idle.eval.horizon == 400
+    assert {v for v, _ in idle.arms} == {"random"}
+
+
+def test_matched_random_is_the_nearest_within_the_tolerance():
+    cfg = _cfg()
+    (entry,) = build_tradeoff(cfg, _index(cfg, {}), reps=200)
+    arms = {a["label"]: a for a in entry["arms"]}
+    assert arms["coverage@0.1"]["random_match"] == "random@0.1"
+    assert arms[IDLE_TRIM]["random_match"] == "random@0.3"  # 0.27: 0.03 from 0.3, 0.07 from 0.2
+    assert arms["full@0.2"]["random_match"] == "random@0.2"
+    lonely = dict(arms["full@0.2"], achieved=0.6)
+    assert matched_random(lonely, entry["arms"]) is None
+
+
+def test_reading_finds_a_positive_arm_only_against_every_baseline():
+    cfg = _cfg()
+    # coverage +0.2 over everything; idle-trim +0.3 over full-frame: coverage then loses
+    # to idle-trim and cannot be positive, idle-trim is
+    (entry,) = build_tradeoff(cfg, _index(cfg, {"coverage@0.1": 0.2}), reps=200)
+    reading = entry["reading"]
+    assert reading["arms"]["coverage@0.1"]["verdict"] == "positive"
+    cov = next(a for a in entry["arms"] if a["label"] == "coverage@0.1")
+    noise = np.mean([0.025 * (s % 3 - 1) for s in cfg.seeds])  # the arm's own seed noise
+    assert cov["paired"][-1]["mean"] == pytest.approx(0.2 + noise, abs=1e-9)
+    assert reading["arms"]["random@0.1"]["verdict"] != "positive"
+    (entry,) = build_tradeoff(cfg, _index(cfg, {"coverage@0.1": 0.2, IDLE_TRIM: 0.3}), reps=200)
+    assert entry["reading"]["arms"]["coverage@0.1"]["verdict"] != "positive"
+    assert entry["reading"]["arms"][IDLE_TRIM]["verdict"] == "positive"
+
+
+def test_reading_refutes_a_flat_loss_and_asks_to_extend_open_comparisons():
+    cfg = _cfg()
+    (entry,) = build_tradeoff(cfg, _index(cfg, {"full@0.2": -0.15}), reps=200)
+    reading = entry["reading"]
+    assert reading["plateau"]["plateaued"]
+    assert reading["arms"]["full@0.2"]["verdict"] == "refuted"
+    # arms equal to full-frame but for seed noise: interval includes 0 and MDE > 0.06
+    noisy = _index(cfg, {"random@0.3": 0.0})
+    for rec in noisy.values():
+        if rec["spec"]["variant"] == "random" and rec["spec"]["ratio"] == 0.3:
+            seed = rec["spec"]["seed"]
+            shift = 0.2 if seed % 2 else -0.2
+            for c in rec["checkpoints"]:
+                for t in TASKS:
+                    k = int(round((0.5 + shift) * EPISODES))
+                    c["episodes"][t]["success"] = [True] * k + [False] * (EPISODES - k)
+    (entry,) = build_tradeoff(cfg, noisy, reps=200)
+    extend = {(x["arm"], x["against"]) for x in entry["reading"]["extend"]}
+    assert ("random@0.3", "full-frame") in extend
+
+
+def test_markdown_and_plot(tmp_path):
+    cfg = _cfg()
+    (entry,) = build_tradeoff(cfg, _index(cfg, {"coverage@0.1": 0.2}), reps=200)
+    text = "\n".join(tradeoff_markdown([entry], "D1"))
+    assert "| coverage@0.1 | 0.100 |" in text and "VAC uniform (no camera)" in text
+    assert "random@0.1" in text and "positive" in text
+    png = plot_tradeoff([("D1", entry), ("D4", entry)], tmp_path / "t.png")
+    assert png.stat().st_size > 10_000
