@@ -658,8 +658,10 @@ D1_IDLE_TRIM_RATIO = 0.92
 """``idle-trim``'s achieved ratio on D1 (0.916: 8.4% of D1's frames are near-static, all in
 pauses), measured on the collection before the runs; ``random`` runs there as its matched
 control."""
-D4_IDLE_TRIM_RATIO = 0.3
-"""``idle-trim``'s achieved ratio on D4, measured on the collection before the runs."""
+D4_IDLE_TRIM_RATIO = 0.27
+"""``idle-trim``'s achieved ratio on D4 (0.270: 73.0% of D4's 341,070 frames are
+near-static), measured on the collection before the runs; ``random`` runs there as its
+matched control."""
 
 
 def _tradeoff() -> BenchConfig:
