@@ -765,10 +765,11 @@ def annotate(
 
 
 def _register_optional_commands() -> None:
-    """The report commands (their heavy imports load lazily)."""
+    """The report and dataset-writing commands (their heavy imports load lazily)."""
+    from frameskip.dataset_cli import COMMANDS as DATASET_COMMANDS
     from frameskip.report.cli import COMMANDS
 
-    for command in COMMANDS:
+    for command in (*COMMANDS, *DATASET_COMMANDS):
         main.add_command(command)
 
 

@@ -262,6 +262,8 @@ def make_lerobot_demo_dataset(
     fps: int = 10,
     use_videos: bool = True,
     extra_cameras: Sequence[str] = (),
+    idle_head: int = 0,
+    idle_tail: int = 0,
 ) -> Path:
     """Create a LeRobot v3.0 pick-and-place dataset at ``root`` with the real ``lerobot``.
 
@@ -270,8 +272,10 @@ def make_lerobot_demo_dataset(
     (``image_size`` square, AV1 video if ``use_videos`` else PNG images), plus a task
     string per episode. The actions equal ``make_pick_place_trajectories(n_episodes,
     seed, fps)``. Each of ``extra_cameras`` (e.g. ``"observation.images.wrist"``) is another
-    camera of the same size showing a mirrored, colour-inverted view. ``root`` must not
-    exist (or be an empty directory). Needs
+    camera of the same size showing a mirrored, colour-inverted view. ``idle_head`` /
+    ``idle_tail`` repeat every episode's first / last frame (state, action, image) that many
+    times before / after it, as an operator who waits before starting and after finishing
+    records. ``root`` must not exist (or be an empty directory). Needs
     ``pip install 'frameskip[lerobot]'`` (Python >= 3.12); works offline.
     """
     purpose = "make_lerobot_demo_dataset (Python >= 3.12)"
@@ -306,7 +310,9 @@ def make_lerobot_demo_dataset(
     try:
         for ep in episodes:
             frames = render_top_down(ep, image_size)
-            for t in range(ep["actions"].shape[0]):
+            n = ep["actions"].shape[0]
+            order = [0] * int(idle_head) + list(range(n)) + [n - 1] * int(idle_tail)
+            for t in order:
                 ds.add_frame(
                     {
                         "observation.state": ep["state"][t],
@@ -325,7 +331,7 @@ def make_lerobot_demo_dataset(
         "created LeRobot demo dataset %s: %d episodes, %d frames in %.1fs",
         root,
         n_episodes,
-        sum(e["actions"].shape[0] for e in episodes),
+        sum(e["actions"].shape[0] + idle_head + idle_tail for e in episodes),
         time.perf_counter() - t0,
     )
     return root
