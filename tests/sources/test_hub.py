@@ -3,8 +3,11 @@ download path, refused in one line offline."""
 
 from __future__ import annotations
 
+import http.server
 import shutil
+import socket
 import sys
+import threading
 import uuid
 from pathlib import Path
 from types import SimpleNamespace
@@ -23,7 +26,7 @@ from frameskip.sources import (
     open_source,
     resolve_dataset,
 )
-from frameskip.sources.hub import resolve_recorded
+from frameskip.sources.hub import check_fetchable, resolve_recorded
 from frameskip.testing import write_lerobot_v30_dataset
 
 
@@ -132,7 +135,7 @@ def test_score_and_info_take_a_repo_id(home_dataset, tmp_path, monkeypatch):
     assert result.exit_code == 0, result.output
     assert repo_id in result.output and "8 episodes" in result.output
     info = CliRunner().invoke(main, ["info", str(out)])
-    assert info.exit_code == 0 and repo_id in info.output
+    assert info.exit_code == 0 and f"dataset: {repo_id} at {root.resolve()}\n" in info.output
     described = CliRunner().invoke(main, ["info", repo_id])
     assert described.exit_code == 0, described.output
     assert f"dataset {repo_id} (lerobot-v3.0) at {root}" in described.output
@@ -283,3 +286,75 @@ def test_a_failed_download_names_the_reason(fake_hub, monkeypatch):
     with pytest.raises(DatasetNotFoundError) as err:
         resolve_dataset(fake_hub.repo_id)
     assert "downloading it failed: RuntimeError: connection reset by peer" in str(err.value)
+
+
+class _NoSuchRepo(http.server.BaseHTTPRequestHandler):
+    """Answers every request as the Hub answers for a repo it does not have."""
+
+    def do_GET(self):  # noqa: N802 - the handler's protocol
+        body = b'{"error": "Repository not found"}'
+        self.send_response(404)
+        self.send_header("X-Error-Code", "RepoNotFound")
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(body)))
+        self.end_headers()
+        self.wfile.write(body)
+
+    def log_message(self, *args):
+        pass
+
+
+@pytest.fixture
+def online(monkeypatch):
+    """huggingface_hub online, pointed at ENDPOINT (set by the test)."""
+    constants = pytest.importorskip("huggingface_hub.constants")
+    monkeypatch.setattr(constants, "HF_HUB_OFFLINE", False)
+    return lambda endpoint: monkeypatch.setattr(constants, "ENDPOINT", endpoint)
+
+
+def test_a_name_the_hub_does_not_know_is_refused_as_such(online):
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _NoSuchRepo)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        online(f"http://127.0.0.1:{server.server_address[1]}")
+        repo_id = _repo_id("lerobot")
+        with pytest.raises(DatasetNotFoundError) as err:
+            resolve_dataset(repo_id)
+        assert str(err.value) == (
+            f"LeRobot dataset {repo_id} is not on disk at {lerobot_home() / repo_id} "
+            f"(HF_LEROBOT_HOME/{repo_id}) and cannot be fetched: the Hub has no dataset "
+            f"{repo_id} (check the name; a private dataset needs a token: hf auth login)"
+        )
+        with pytest.raises(DatasetNotFoundError, match="the Hub has no dataset"):
+            check_fetchable(repo_id, need="videos")
+    finally:
+        server.shutdown()
+    assert not (lerobot_home() / repo_id).exists()
+
+
+def test_an_unreachable_hub_is_said(online):
+    with socket.socket() as closed:  # a port nothing listens on
+        closed.bind(("127.0.0.1", 0))
+        port = closed.getsockname()[1]
+    online(f"http://127.0.0.1:{port}")
+    with pytest.raises(DatasetNotFoundError) as err:
+        check_fetchable(_repo_id())
+    assert "cannot be fetched: the Hugging Face Hub cannot be reached (ConnectError: " in str(
+        err.value
+    )
+
+
+def test_a_dataset_on_disk_or_in_lerobots_hub_cache_needs_no_hub(home_dataset, pick_place):
+    repo_id, root = home_dataset
+    check_fetchable(repo_id)  # offline: on disk
+    shutil.rmtree(root / "data")
+    check_fetchable(repo_id, need="meta")
+    with pytest.raises(DatasetNotFoundError, match=r"lacks data/.* the Hugging Face Hub is off"):
+        check_fetchable(repo_id)
+    other = _repo_id()
+    snapshot = lerobot_home() / "hub" / f"datasets--{other.replace('/', '--')}" / "snapshots"
+    write_lerobot_v30_dataset(snapshot / "abc123", pick_place)
+    try:
+        check_fetchable(other)  # LeRobot serves its snapshot offline
+    finally:
+        shutil.rmtree(snapshot.parent)

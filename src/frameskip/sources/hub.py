@@ -14,14 +14,18 @@ optional ``root``. :func:`resolve_dataset` turns such a name, or a path, into a 
   ``root`` or LeRobot's revision-safe snapshot cache ``$HF_LEROBOT_HOME/hub``), then the
   snapshot download ``LeRobotDataset`` makes for the data files (videos only when needed).
 
-Offline (``HF_HUB_OFFLINE=1``), or when the download fails, a missing dataset is one
-:class:`~frameskip.sources.base.DatasetNotFoundError` line naming the repo id, where it
-looked and why it could not be fetched; folders the attempt created and left empty are
-removed again.
+Before ``lerobot`` (and with it torch) is imported, the Hub is asked for the repo's refs
+(what LeRobot's download asks first): a name the Hub does not know, an unreachable Hub or
+offline mode (``HF_HUB_OFFLINE=1``) is one :class:`~frameskip.sources.base.DatasetNotFoundError`
+line naming the repo id, where it looked and why it cannot be fetched, in about a second
+(:func:`check_fetchable`). So is a failed download; folders the attempt created and left
+empty are removed again. Without ``huggingface_hub`` (the bare install) a repo id that is not
+on disk is refused in one line that says so first, then that fetching needs ``lerobot``.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 import os
 import re
@@ -30,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from frameskip.extras import require
+from frameskip.extras import install_command, require
 
 from .base import DatasetNotFoundError
 
@@ -39,6 +43,7 @@ logger = logging.getLogger(__name__)
 __all__ = [
     "NEEDS",
     "DatasetOrigin",
+    "check_fetchable",
     "ResolvedDataset",
     "is_repo_id",
     "lerobot_home",
@@ -185,19 +190,46 @@ def resolve_repo_id(
 ) -> ResolvedDataset:
     """The LeRobot dataset ``repo_id`` on disk, fetched through LeRobot when it (or a file
     ``need`` calls for) is missing. See :func:`resolve_dataset`."""
+    requested, local, lacking = _on_disk(repo_id, root, need)
+    if lacking is None and _usable_local(local, requested):
+        return ResolvedDataset(local, DatasetOrigin(repo_id, revision, requested))
+    return _fetch(repo_id, requested, revision, need, local, lacking)
+
+
+def check_fetchable(
+    repo_id: str, *, root: str | os.PathLike | None = None, need: str = "data"
+) -> None:
+    """Refuse, before LeRobot is imported, a repo id that is neither on disk (with what
+    ``need`` calls for) nor fetchable: :class:`DatasetNotFoundError` in one line when the Hub
+    has no such dataset, cannot be reached or is offline (a snapshot in LeRobot's Hub cache
+    counts as on disk: LeRobot may serve it offline). Returns None when LeRobot can go on;
+    ValueError for a name that is not a repo id."""
+    requested, local, lacking = _on_disk(repo_id, root, need)
+    if lacking is None and _usable_local(local, requested):
+        return
+    refusal = _hub_refusal(repo_id, requested)
+    if refusal is not None:
+        raise DatasetNotFoundError(_unavailable(repo_id, local, requested, refusal, lacking))
+
+
+def _on_disk(
+    repo_id: str, root: str | os.PathLike | None, need: str
+) -> tuple[Path | None, Path, Path | None]:
+    """``(requested root or None, the folder LeRobot reads, the first file it lacks)``; the
+    last is None both when the folder is complete and when it is not usable at all (check
+    :func:`_usable_local`). ValueError for a bad ``repo_id`` or ``need``."""
     if not is_repo_id(repo_id):
         raise ValueError(f"{repo_id!r} is not a LeRobot repo id (namespace/name)")
     if need not in NEEDS:
         raise ValueError(f"need must be one of {NEEDS}, got {need!r}")
     requested = Path(root).expanduser() if root is not None else None
     local = requested if requested is not None else lerobot_home() / repo_id
-    lacking = None
-    if _usable_local(local, requested):
-        missing = _missing(local, need)
-        if missing == []:
-            return ResolvedDataset(local, DatasetOrigin(repo_id, revision, requested))
-        lacking = local / "meta" if missing is None else missing[0]
-    return _fetch(repo_id, requested, revision, need, local, lacking)
+    if not _usable_local(local, requested):
+        return requested, local, None
+    missing = _missing(local, need)
+    if missing == []:
+        return requested, local, None
+    return requested, local, local / "meta" if missing is None else missing[0]
 
 
 def resolve_recorded(dataset: dict, need: str = "data") -> ResolvedDataset | None:
@@ -268,6 +300,29 @@ def _missing(root: Path, need: str) -> list[Path] | None:
 # -- fetching through LeRobot -------------------------------------------------------------------
 
 
+def _snapshot_cached(repo_id: str) -> bool:
+    """Whether LeRobot's Hub cache (``$HF_LEROBOT_HOME/hub``) holds a snapshot of ``repo_id``."""
+    folder = lerobot_home() / "hub" / f"datasets--{repo_id.replace('/', '--')}" / "snapshots"
+    return any((snap / "meta" / "info.json").is_file() for snap in folder.glob("*"))
+
+
+def _hub_refusal(repo_id: str, requested: Path | None) -> BaseException | None:
+    """The error of asking the Hub for ``repo_id``'s refs (the first request of LeRobot's
+    download), or None: the Hub lists them, a snapshot is cached (``requested`` None), or
+    ``huggingface_hub`` is not installed (the bare install; :func:`_fetch` says so)."""
+    if requested is None and _snapshot_cached(repo_id):
+        return None
+    try:
+        from huggingface_hub import HfApi
+    except ImportError:
+        return None
+    try:
+        HfApi().list_repo_refs(repo_id, repo_type="dataset")
+    except Exception as err:  # noqa: BLE001 - any failure: the download would fail the same way
+        return err
+    return None
+
+
 def _fetch(
     repo_id: str,
     requested: Path | None,
@@ -276,6 +331,15 @@ def _fetch(
     local: Path,
     lacking: Path | None = None,
 ) -> ResolvedDataset:
+    refusal = _hub_refusal(repo_id, requested)
+    if refusal is not None:
+        raise DatasetNotFoundError(_unavailable(repo_id, local, requested, refusal, lacking))
+    if importlib.util.find_spec("lerobot") is None:  # the bare install: the name comes first
+        raise DatasetNotFoundError(
+            f"LeRobot dataset {repo_id} {_state(repo_id, local, requested, lacking)}: check the "
+            "name (or give the dataset's folder as a path); fetching it from the Hub needs "
+            f"lerobot: {install_command('lerobot', 'lerobot')}"
+        )
     module = require(
         "lerobot.datasets.dataset_metadata",
         "lerobot",
@@ -314,17 +378,28 @@ def _download(meta: Any, videos: bool) -> None:
     meta._pull_from_repo(ignore_patterns=None if videos else "videos/")  # noqa: SLF001
 
 
+def _state(repo_id: str, local: Path, requested: Path | None, lacking: Path | None) -> str:
+    """``is not on disk at PATH (HF_LEROBOT_HOME/REPO_ID)`` or ``at PATH lacks data/...``."""
+    where = f"at {local}" if requested is not None else f"at {local} (HF_LEROBOT_HOME/{repo_id})"
+    if lacking is None:
+        return f"is not on disk {where}"
+    return f"{where} lacks {lacking.relative_to(local)}"
+
+
 def _unavailable(
     repo_id: str, local: Path, requested: Path | None, err: BaseException, lacking: Path | None
 ) -> str:
-    where = f"at {local}" if requested is not None else f"at {local} (HF_LEROBOT_HOME/{repo_id})"
-    state = (
-        f"is not on disk {where}"
-        if lacking is None
-        else f"{where} lacks {lacking.relative_to(local)}"
-    )
+    state = _state(repo_id, local, requested, lacking)
     if _offline(err):
         why = "the Hugging Face Hub is offline (HF_HUB_OFFLINE=1)"
+    elif _not_on_hub(err):
+        why = (
+            f"the Hub has no dataset {repo_id} (check the name; a private dataset needs a "
+            "token: hf auth login)"
+        )
+    elif _unreachable(err):
+        text = " ".join(str(err).split())
+        why = f"the Hugging Face Hub cannot be reached ({type(err).__name__}: {text[:200]})"
     else:
         text = " ".join(str(err).split())
         why = f"downloading it failed: {type(err).__name__}: {text[:300]}"
@@ -342,6 +417,22 @@ def _offline(err: BaseException) -> bool:
     if isinstance(err, OfflineModeIsEnabled):
         return True
     return isinstance(err, LocalEntryNotFoundError) and bool(constants.HF_HUB_OFFLINE)
+
+
+def _not_on_hub(err: BaseException) -> bool:
+    """Whether ``err`` is the Hub answering that no such repo exists (or it is private)."""
+    try:
+        from huggingface_hub.errors import RepositoryNotFoundError
+    except ImportError:
+        return False
+    return isinstance(err, RepositoryNotFoundError)
+
+
+def _unreachable(err: BaseException) -> bool:
+    """Whether ``err`` is a connection that could not be made (no network, no DNS, a
+    timeout): a transport error of ``httpx`` or ``requests``, or a ``ConnectionError``."""
+    names = {cls.__name__ for cls in type(err).__mro__}
+    return bool(names & {"ConnectError", "ConnectTimeout", "TransportError", "ConnectionError"})
 
 
 def _absent_dirs(paths: list[Path]) -> list[Path]:
