@@ -8,8 +8,10 @@ import textwrap
 
 import pytest
 
+from frameskip.testing import SMALL_ACT
+from frameskip.testing.environment import offline_hub_env, without_modules_env
 from frameskip.training import RatioSchedule
-from frameskip.training.lerobot_train import parse_flags, split_argv
+from frameskip.training.lerobot_train import FLAG_HELP, parse_flags, split_argv, usage
 
 pytest.importorskip("lerobot")
 pytest.importorskip("accelerate")
@@ -19,15 +21,7 @@ POLICY = [
     "--policy.device=cpu",
     "--policy.push_to_hub=false",
     "--policy.pretrained_backbone_weights=null",
-    "--policy.chunk_size=8",
-    "--policy.n_action_steps=8",
-    "--policy.dim_model=32",
-    "--policy.n_heads=2",
-    "--policy.dim_feedforward=64",
-    "--policy.n_encoder_layers=1",
-    "--policy.n_decoder_layers=1",
-    "--policy.n_vae_encoder_layers=1",
-    "--policy.latent_dim=4",
+    *SMALL_ACT,
 ]
 
 
@@ -58,6 +52,106 @@ def test_parse_flags():
         parse_flags({"preset": "nope"})
     with pytest.raises(ValueError, match="--frameskip.force must be true or false"):
         parse_flags({"force": "maybe"})
+
+
+def train_cli(args, env, timeout=300) -> subprocess.CompletedProcess:
+    """``frameskip-lerobot-train ARGS`` in a subprocess with ``env``."""
+    command = [sys.executable, "-m", "frameskip.training.lerobot_train", *args]
+    return subprocess.run(command, capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def test_help_lists_every_flag_of_ours():
+    with pytest.raises(SystemExit, match="unknown flags") as err:
+        parse_flags({"zz": "1"})
+    valid = str(err.value).split("valid: ")[1].split(", ")
+    listed = [flag.split("=")[0] for flag, _ in FLAG_HELP]
+    assert sorted(listed) == sorted(v for v in valid if v != "--frameskip.pruned_ratio")
+    assert all(flag in usage() for flag in listed) and "pretrained_backbone_weights=null" in usage()
+
+
+def test_help_shows_our_flags_first_then_lerobots(tmp_path):
+    env = {**os.environ, **offline_hub_env(tmp_path)}
+    done = train_cli(["--help"], env)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.startswith(usage())
+    ours, _, theirs = done.stdout.partition("lerobot-train flags (LeRobot's own):")
+    assert "--frameskip.warmup_steps" in ours and "--dataset.repo_id" not in ours
+    assert "dataset.repo_id" in theirs  # LeRobot's own help follows
+    # Without LeRobot our flags are still listed, and LeRobot's absence in one line.
+    bare = without_modules_env(tmp_path / "bare", ["lerobot", "torch"], env)
+    done = train_cli(["-h"], bare)
+    assert done.returncode == 0 and done.stdout.startswith(usage()), done.stderr
+    assert done.stdout.splitlines()[-1] == (
+        "(not listed: `frameskip-lerobot-train` needs lerobot: pip install 'frameskip[lerobot]')"
+    )
+
+
+PROBE = """
+import sys
+from frameskip.training.lerobot_train import main
+try:
+    main(sys.argv[1:])
+finally:
+    print(sorted(m for m in ("torch", "lerobot") if m in sys.modules))
+"""
+
+
+@pytest.mark.parametrize(
+    "args, why",
+    [
+        (
+            ["--dataset.repo_id=lerobot/pushtt"],
+            "the Hugging Face Hub is offline (HF_HUB_OFFLINE=1)",
+        ),
+        (["--dataset.repo_id", "lerobot/pushtt"], "the Hugging Face Hub is offline"),
+        (["--dataset.repo_id=not a repo"], "'not a repo' is not a LeRobot repo id"),
+    ],
+)
+def test_a_dataset_that_cannot_be_had_is_refused_before_torch_loads(args, why, tmp_path):
+    env = {**os.environ, **offline_hub_env(tmp_path)}
+    command = [sys.executable, "-c", PROBE, *args, "--policy.type=act"]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120, env=env)
+    assert done.returncode == 1
+    (line,) = done.stderr.splitlines()
+    assert line.startswith("Error: ") and why in line, done.stderr
+    if "offline" in why:
+        assert line.startswith(
+            f"Error: LeRobot dataset lerobot/pushtt is not on disk at {tmp_path}"
+        )
+    assert done.stdout.strip() == "[]"  # neither torch nor LeRobot was imported
+
+
+def test_a_failed_backbone_download_is_one_line(lerobot_v30_real, tmp_path):
+    """ACT's default ImageNet backbone, with download.pytorch.org unreachable (a proxy that
+    refuses connections) and nothing in torch's cache: one line naming the way out."""
+    env = {
+        **os.environ,
+        **offline_hub_env(tmp_path / "hf"),
+        "TORCH_HOME": str(tmp_path / "torch"),
+        "https_proxy": "http://127.0.0.1:9",
+        "HTTPS_PROXY": "http://127.0.0.1:9",
+        "FRAMESKIP_CACHE_DIR": str(tmp_path / "caches"),
+        "OMP_NUM_THREADS": "1",
+    }
+    args = [
+        "--dataset.repo_id=demo/pick_place",
+        f"--dataset.root={lerobot_v30_real}",
+        *[a for a in POLICY if "pretrained_backbone_weights" not in a],
+        "--steps=1",
+        f"--output_dir={tmp_path / 'out'}",
+    ]
+    done = train_cli(args, env, timeout=600)
+    assert done.returncode == 1, done.stderr[-3000:]
+    last = done.stderr.splitlines()[-1]
+    assert last.startswith(
+        "Error: the policy's pretrained backbone weights could not be downloaded from "
+        "https://download.pytorch.org/models/resnet18"
+    ), done.stderr[-3000:]
+    assert last.endswith(
+        "offline, pass --policy.pretrained_backbone_weights=null (the backbone "
+        "then trains from scratch)"
+    )
+    assert "Traceback" not in done.stderr
 
 
 RECORDING = """

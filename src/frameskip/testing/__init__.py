@@ -3,8 +3,9 @@ benchmarks. Not part of the method: nothing in ``frameskip`` outside this packag
 except the ``frameskip demo`` command.
 
 * :mod:`frameskip.testing.trajectories` — the same episodes laid out flat (``make_set``).
-* :mod:`frameskip.testing.datasets` — LeRobot v3.0 / v2.1 and robomimic HDF5 writers, and a
-  LeRobot dataset with a camera made by the real ``lerobot`` package.
+* :mod:`frameskip.testing.datasets` — LeRobot v3.0 / v2.1 and robomimic HDF5 writers, a
+  LeRobot dataset with a camera made by the real ``lerobot`` package, and ``SMALL_ACT``:
+  the ``lerobot-train`` flags of a small ACT that trains on it offline.
 * :mod:`frameskip.testing.environment` — ``offline_hub_env``: the Hugging Face / LeRobot
   cache variables of an offline run; ``without_modules_env``: a subprocess in which chosen
   packages look uninstalled.
@@ -22,6 +23,7 @@ from frameskip.testing.datasets import (
     CAMERA_KEY,
     PHASES,
     ROTATION_SCALE,
+    SMALL_ACT,
     STATE_NAMES,
     TASKS,
     make_lerobot_demo_dataset,
@@ -40,6 +42,7 @@ __all__ = [
     "CAMERA_KEY",
     "PHASES",
     "ROTATION_SCALE",
+    "SMALL_ACT",
     "STATE_NAMES",
     "TASKS",
     "SyntheticSet",

@@ -36,6 +36,7 @@ __all__ = [
     "CAMERA_KEY",
     "PHASES",
     "ROTATION_SCALE",
+    "SMALL_ACT",
     "STATE_NAMES",
     "TASKS",
     "make_lerobot_demo_dataset",
@@ -252,6 +253,22 @@ def render_top_down(episode: Mapping[str, Any], image_size: int = 64) -> np.ndar
 
 
 # --------------------------------------------------------------------------- real lerobot
+
+SMALL_ACT = (
+    "--policy.chunk_size=8",
+    "--policy.n_action_steps=8",
+    "--policy.dim_model=32",
+    "--policy.n_heads=2",
+    "--policy.dim_feedforward=64",
+    "--policy.n_encoder_layers=1",
+    "--policy.n_decoder_layers=1",
+    "--policy.n_vae_encoder_layers=1",
+    "--policy.latent_dim=4",
+)
+"""``lerobot-train`` flags that shrink ACT (``--policy.type=act``) to about the smallest
+size LeRobot accepts (one layer of each kind, 32 wide; the ResNet-18 backbone stays): a CPU
+step on a :func:`make_lerobot_demo_dataset` dataset takes well under a second. Offline, add
+``--policy.pretrained_backbone_weights=null``."""
 
 
 def make_lerobot_demo_dataset(

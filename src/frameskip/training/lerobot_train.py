@@ -34,7 +34,7 @@ import os
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from frameskip.cache import DEFAULT_RATIOS, Cache
 from frameskip.cliutils import USER_ERRORS, error_message
@@ -259,24 +259,127 @@ def parse_flags(ours: dict[str, str]) -> tuple[str | None, RatioSchedule, dict]:
     return cache, schedule, build
 
 
+FLAG_HELP = (
+    ("--frameskip.cache=DIR", "train with this cache (scored before with `frameskip score`)"),
+    ("--frameskip.preset=NAME", "scoring preset when the cache is built here (default full)"),
+    ("--frameskip.ratio=R", "the schedule's pruned ratio (also --frameskip.pruned_ratio; 0.2)"),
+    ("--frameskip.warmup_steps=N", "full-frame steps before pruning starts (5000)"),
+    ("--frameskip.pruned_batches=N", "pruned batches per cycle after the warmup (5)"),
+    ("--frameskip.full_batches=N", "full-frame batches per cycle after the warmup (1)"),
+    ("--frameskip.force=true", "rebuild a default cache that was made for other data"),
+)
+"""Our flags and what each does, as ``--help`` lists them (before LeRobot's)."""
+
+
+def usage() -> str:
+    """The ``--help`` text of our own flags (no import of torch or LeRobot)."""
+    width = max(len(flag) for flag, _ in FLAG_HELP)
+    lines = [
+        f"usage: {PROGRAM} [--frameskip.* flags] [lerobot-train flags]",
+        "",
+        "LeRobot's training script, through FrameSkip: every batch follows the ratio schedule",
+        "(full-frame warmup, then pruned and full-frame batches). Without --frameskip.cache",
+        "the training dataset is scored first (or its default cache reused).",
+        "",
+        "FrameSkip flags:",
+        *(f"  {flag:<{width}}  {meaning}" for flag, meaning in FLAG_HELP),
+        "",
+        "Offline, add --policy.pretrained_backbone_weights=null to ACT, Diffusion and VQ-BeT",
+        "(their default ResNet-18 weights download from download.pytorch.org).",
+    ]
+    return "\n".join(lines)
+
+
+def _lerobot_value(rest: Sequence[str], key: str) -> str | None:
+    """The value of ``--KEY=V`` or ``--KEY V`` among lerobot-train's arguments (the last)."""
+    value = None
+    for i, arg in enumerate(rest):
+        if arg.startswith(f"--{key}="):
+            value = arg.split("=", 1)[1]
+        elif arg == f"--{key}" and i + 1 < len(rest):
+            value = rest[i + 1]
+    return value
+
+
+def precheck(rest: Sequence[str]) -> None:
+    """What can be refused before torch and LeRobot are imported (seconds, not a minute):
+    a missing ``lerobot`` extra (:class:`~frameskip.extras.MissingExtra`) and a
+    ``--dataset.repo_id`` that is neither on disk nor fetchable
+    (:class:`~frameskip.sources.DatasetNotFoundError`, one line: a misspelt name, an
+    unreachable or offline Hub). A list of repo ids is left to LeRobot."""
+    import importlib.util
+
+    from frameskip.extras import MissingExtra
+
+    for module in ("lerobot", "accelerate"):
+        if importlib.util.find_spec(module) is None:
+            raise MissingExtra(module, f"`{PROGRAM}`", "lerobot")
+    repo_id = _lerobot_value(rest, "dataset.repo_id")
+    if repo_id is None or repo_id.startswith("["):
+        return
+    from frameskip.sources.hub import check_fetchable
+
+    check_fetchable(repo_id, root=_lerobot_value(rest, "dataset.root"), need="videos")
+
+
+def _weights_download(err: BaseException) -> str | None:
+    """The URL when ``err`` is torch.hub failing to download pretrained weights (the
+    torchvision backbone of ACT, Diffusion, VQ-BeT), else None."""
+    if not isinstance(err, OSError):
+        return None
+    tb = err.__traceback__
+    while tb is not None:
+        frame = tb.tb_frame
+        if frame.f_code.co_name == "load_state_dict_from_url":
+            return str(frame.f_locals.get("url", "?"))
+        tb = tb.tb_next
+    return None
+
+
+def _fail(message: str, status: int) -> NoReturn:
+    print(f"Error: {message}", file=sys.stderr)
+    raise SystemExit(status)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
+    """``frameskip-lerobot-train``: our flags and LeRobot's checked first (see
+    :func:`precheck`), then LeRobot's ``lerobot-train`` patched by :func:`install`.
+    ``--help`` prints our flags, then LeRobot's."""
     argv = list(sys.argv[1:] if argv is None else argv)
     ours, rest = split_argv(argv)
+    helping = "--help" in rest or "-h" in rest
+    if helping:
+        print(usage() + "\n\nlerobot-train flags (LeRobot's own):\n", flush=True)
     try:
         cache, schedule, build = parse_flags(ours)
-        install(cache, schedule, **build)
+        precheck(rest)
+        if not helping:
+            loaded = None if cache is None else Cache.load(Path(cache))
+            install(loaded, schedule, **build)
         import lerobot.scripts.lerobot_train as train_module
     except ImportError as err:  # a missing extra: one line, exit status 2 (as `frameskip`)
         missing = missing_extra(err, f"`{PROGRAM}`")
         if missing is None:
             raise
-        print(f"Error: {missing}", file=sys.stderr)
-        raise SystemExit(2) from None
-    except USER_ERRORS as err:  # a bad flag value or cache: one line, exit status 1
-        print(f"Error: {error_message(err)}", file=sys.stderr)
-        raise SystemExit(1) from None
+        if helping:  # ours are listed; LeRobot's cannot be
+            print(f"(not listed: {missing})")
+            raise SystemExit(0) from None
+        _fail(str(missing), 2)
+    except USER_ERRORS as err:  # a bad flag value, cache or dataset: one line, exit status 1
+        _fail(error_message(err), 1)
     sys.argv = [sys.argv[0], *rest]
-    train_module.main()
+    try:
+        train_module.main()
+    except OSError as err:
+        url = _weights_download(err)
+        if url is None:
+            raise
+        _fail(
+            f"the policy's pretrained backbone weights could not be downloaded from {url} "
+            f"({error_message(err)}); offline, pass --policy.pretrained_backbone_weights=null "
+            "(the backbone then trains from scratch)",
+            1,
+        )
 
 
 if __name__ == "__main__":
