@@ -12,13 +12,19 @@ on the line must then be accepted by that command, and a value written for a
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
+import shlex
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import click
 import pytest
 
 from frameskip.cli import main
+from frameskip.testing import SMALL_ACT
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 DOCS = README.parent / "docs"
@@ -182,3 +188,78 @@ def test_continuation_lines_are_joined_and_comments_dropped():
         "frameskip-lerobot-train --frameskip.cache=c/ --policy.type=act",
         "frameskip info CACHE",
     ]
+
+
+# -------------------------------------------------- the documented training lines, run
+
+TRAINING_LINES = sorted(
+    {line for line in LINES if line.startswith("frameskip-lerobot-train")}
+    | {line for _, line in DOC_LINES if line.startswith("frameskip-lerobot-train")}
+)
+# Appended to each documented line (a flag given twice: LeRobot keeps the last): two steps
+# of a small ACT on the CPU (the documented lines name ACT at its default size, ~20 s a step
+# here). Nothing offline-specific is added: the lines themselves must run offline.
+SHORT_RUN = [
+    *SMALL_ACT,
+    "--policy.device=cpu",
+    "--steps=2",
+    "--batch_size=2",
+    "--num_workers=0",
+    "--log_freq=1",
+    "--save_checkpoint=false",
+    "--wandb.enable=false",
+]
+
+
+def test_the_documented_training_lines_are_found():
+    assert len(TRAINING_LINES) >= 4
+    assert all("..." not in line for line in TRAINING_LINES)  # complete commands, not sketches
+
+
+@pytest.fixture(scope="module")
+def training_place(lerobot_v30_real, tmp_path_factory):
+    """A working folder as the docs assume it, offline: the dataset under
+    ``$HF_LEROBOT_HOME/lerobot/pusht`` (and at ``$DATASET_ROOT``), and ``my-cache`` written
+    by ``frameskip score lerobot/pusht --out my-cache`` in it."""
+    from frameskip.testing.environment import offline_hub_env
+
+    base = tmp_path_factory.mktemp("documented")
+    env = {**os.environ, **offline_hub_env(base / "hf"), "OMP_NUM_THREADS": "1"}
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"
+    env["FRAMESKIP_CACHE_DIR"] = str(base / "caches")
+    env["DATASET_ROOT"] = str(lerobot_v30_real)
+    shutil.copytree(lerobot_v30_real, Path(env["HF_LEROBOT_HOME"]) / "lerobot" / "pusht")
+    work = base / "work"
+    work.mkdir()
+    scored = subprocess.run(
+        ["frameskip", "score", "lerobot/pusht", "--out", "my-cache"],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert scored.returncode == 0, scored.stderr
+    return work, env
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+@pytest.mark.parametrize("line", TRAINING_LINES)
+def test_a_documented_training_line_runs_offline(line, training_place, tmp_path):
+    """Each ``frameskip-lerobot-train`` line of the README and the docs, run by bash as
+    written (offline, no torchvision download), trains two steps of a small ACT."""
+    work, env = training_place
+    extra = [*SHORT_RUN, f"--output_dir={tmp_path / 'out'}"]
+    command = f"{line} {' '.join(shlex.quote(a) for a in extra)}"
+    run = subprocess.run(
+        ["bash", "-c", command],
+        cwd=work,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert "End of training" in run.stdout + run.stderr
+    assert "download.pytorch.org" not in run.stdout + run.stderr
