@@ -1,10 +1,13 @@
 import os
+import shutil
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from frameskip.cli import main
+from frameskip.cli import dataset_label, main, rate
 
 
 def test_demo_prints_a_summary_per_ratio():
@@ -16,6 +19,15 @@ def test_demo_prints_a_summary_per_ratio():
     lines = [line for line in result.output.splitlines() if "│" in line]
     assert any(line.split("│")[1].strip() == "0.2" for line in lines)
     assert any(line.split("│")[1].strip() == "1" for line in lines)
+
+
+def test_rates_read_well_at_any_size():
+    assert rate(500, 0.01) == "50,000 frames/s"  # not "0.1 M frames/s", never "0.0 M"
+    assert rate(7, 2.0) == "4 frames/s" and rate(2_400_000, 1.0) == "2.4 M frames/s"
+    assert rate(10, 0.0) == "10000.0 M frames/s"  # no time measured: 1 ns
+    small = CliRunner().invoke(main, ["demo", "--source", "arrays", "--demos", "1"])
+    assert small.exit_code == 0 and " frames/s)" in small.output
+    assert "(0.0 M frames/s)" not in small.output
 
 
 def test_demo_rejects_bad_ratios_and_presets():
@@ -39,6 +51,39 @@ def test_score_then_info(lerobot_v30_real, tmp_path):
     assert {"0.2", "0.5", "1"} <= rows
     info = CliRunner().invoke(main, ["info", str(out)])
     assert info.exit_code == 0 and "preset full" in info.output
+
+
+def test_the_summary_keeps_each_line_whole(lerobot_v30, tmp_path):
+    out = tmp_path / ("cache-" + "x" * 60)  # a long path: its line is not wrapped either
+    result = CliRunner().invoke(main, ["score", str(lerobot_v30), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert not result.output.startswith("\n")  # no blank line left by a progress bar
+    lines = result.output.splitlines()
+    assert f"cache: {out}" in lines
+    (settings,) = [line for line in lines if line.startswith("preset full")]
+    assert settings.endswith("VAC: off: VAC is uniform  TPI: gaussian")
+
+
+def test_info_names_the_dataset_by_its_recorded_absolute_path(lerobot_v30, tmp_path, monkeypatch):
+    shutil.copytree(lerobot_v30, tmp_path / "demo-ds")
+    (tmp_path / "work").mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "work")
+    scored = CliRunner().invoke(main, ["score", "../demo-ds", "--out", "../c"])
+    assert scored.exit_code == 0, scored.output
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    info = CliRunner().invoke(main, ["info", "../c"])
+    assert info.exit_code == 0, info.output
+    assert "../demo-ds" not in info.output
+    assert f"dataset: {(tmp_path / 'demo-ds').resolve()}\n" in info.output
+    assert info.output.lstrip().startswith("demo-ds: 8 episodes")  # the table's title
+
+
+def test_a_dataset_is_labelled_by_repo_id_and_absolute_root():
+    named = {"name": "lerobot/pusht", "root": "/data/pusht", "repo_id": "lerobot/pusht"}
+    assert dataset_label(named) == ("lerobot/pusht", "lerobot/pusht at /data/pusht")
+    assert dataset_label({"name": "../ds", "root": "/w/ds", "repo_id": None}) == ("ds", "/w/ds")
+    assert dataset_label({"name": "memory[3]", "root": None}) == ("memory[3]", "memory[3]")
 
 
 def test_score_refuses_a_mismatched_cache_and_force_rebuilds(lerobot_v30, tmp_path):
@@ -232,3 +277,14 @@ def test_bench_without_the_harness_names_the_install_step(monkeypatch):
     result = CliRunner().invoke(main, ["bench", "run", "--config", "smoke"])
     assert result.exit_code == 2  # a missing optional package, as for the extras
     assert "pip install -e benchmarks/metaworld" in result.output
+
+
+def test_the_demos_default_folder_is_ignored_by_git():
+    root = Path(__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    (out,) = [p.default for p in main.commands["demo"].params if p.name == "out"]
+    done = subprocess.run(
+        ["git", "check-ignore", "-q", f"{out}/report/index.html"], cwd=root, timeout=60
+    )
+    assert done.returncode == 0, f"{out}/ (what `make demo` writes) is not in .gitignore"

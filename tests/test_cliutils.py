@@ -1,8 +1,17 @@
+import sys
+
 import click
 import pytest
 from click.testing import CliRunner
 
-from frameskip.cliutils import INTS, RATIOS, FriendlyGroup, error_message, friendly
+from frameskip.cliutils import (
+    INTS,
+    RATIOS,
+    FriendlyGroup,
+    NeedsExtras,
+    error_message,
+    friendly,
+)
 from frameskip.extras import require
 
 
@@ -142,3 +151,27 @@ def test_a_single_command_names_itself_in_the_message(monkeypatch):
     result = CliRunner().invoke(plot, [])
     assert result.exit_code == 2
     assert result.output == "Error: `plot` needs matplotlib: pip install 'frameskip[report]'\n"
+
+
+@click.group(cls=FriendlyGroup)
+def tool():
+    pass
+
+
+@tool.command(cls=NeedsExtras, needs=["matplotlib", "h5py"])
+@click.option("--out", required=True)
+def draw(out):
+    click.echo(f"drew {out}")
+
+
+def test_a_missing_extra_is_said_before_a_missing_option(monkeypatch):
+    assert CliRunner().invoke(tool, ["draw", "--out", "x"]).output == "drew x\n"
+    missing = CliRunner().invoke(tool, ["draw"])
+    assert missing.exit_code == 2 and "Missing option '--out'" in missing.output
+    monkeypatch.setitem(sys.modules, "h5py", None)  # as uninstalled
+    for args in (["draw"], ["draw", "--out", "x"]):
+        result = CliRunner().invoke(tool, args)
+        assert result.exit_code == 2
+        assert result.output == "Error: `tool draw` needs h5py: pip install 'frameskip[data]'\n"
+    helped = CliRunner().invoke(tool, ["draw", "--help"])
+    assert helped.exit_code == 0 and "--out" in helped.output

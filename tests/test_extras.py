@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from frameskip.extras import EXTRA_OF, MissingExtra, missing_extra, require
+from frameskip.extras import EXTRA_OF, MissingExtra, absent, missing_all, missing_extra, require
 from frameskip.testing.environment import without_modules_env
 
 
@@ -53,6 +53,17 @@ def test_a_missing_extra_survives_pickling():
     again = pickle.loads(pickle.dumps(err))
     assert type(again) is MissingExtra and str(again) == str(err)
     assert (again.name, again.extra, again.purpose) == ("torch", "torch", "training")
+
+
+def test_every_missing_package_is_named_in_one_line(monkeypatch):
+    assert absent(["json", "h5py"]) == [] and missing_all(["json", "h5py"], "x") is None
+    monkeypatch.setitem(sys.modules, "h5py", None)  # as uninstalled: find_spec gives None
+    monkeypatch.setitem(sys.modules, "jinja2", None)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    assert absent(["json", "h5py", "jinja2"]) == ["h5py", "jinja2"]
+    assert missing_all(["matplotlib", "h5py", "jinja2"], "`frameskip demo`") == (
+        "`frameskip demo` needs matplotlib, h5py, jinja2: pip install 'frameskip[report,data]'"
+    )
 
 
 def test_other_errors_are_not_missing_extras():
@@ -135,23 +146,38 @@ NEEDS = [
         "frameskip inspect {cache} -e 0 --out {tmp}/x.png",
         "`frameskip inspect` needs matplotlib: pip install 'frameskip[report]'",
     ),
+    (  # the extra before the missing --out and --episode
+        "frameskip inspect {cache}",
+        "`frameskip inspect` needs matplotlib: pip install 'frameskip[report]'",
+    ),
     (
         "frameskip report {cache} --out {tmp}/report",
-        "`frameskip report` needs matplotlib: pip install 'frameskip[report]'",
+        "`frameskip report` needs matplotlib, jinja2: pip install 'frameskip[report]'",
+    ),
+    (
+        "frameskip report {cache}",
+        "`frameskip report` needs matplotlib, jinja2: pip install 'frameskip[report]'",
     ),
     (
         "frameskip compare {cache} {cache2} --plot {tmp}/compare.png",
         "`frameskip compare --plot` needs matplotlib: pip install 'frameskip[report]'",
     ),
+    (  # every package at once, and the harness, which pip cannot bring
+        "frameskip demo",
+        "`frameskip demo --source metaworld` needs lerobot, matplotlib, jinja2, av: pip install "
+        "'frameskip[lerobot,report,vac]'; and the Meta-World harness, a separate install from "
+        "a FrameSkip source checkout: pip install -e benchmarks/metaworld; or use --source "
+        "arrays (nothing to install)",
+    ),
     (
-        "frameskip demo --source pick-place --out {tmp}/demo",
-        "`frameskip demo --source pick-place` (its HTML report) needs matplotlib: "
-        "pip install 'frameskip[report]'",
+        "frameskip demo --source pick-place --vac dinov2 --out {tmp}/demo",
+        "`frameskip demo --source pick-place` needs lerobot, matplotlib, jinja2, av, torch, "
+        "transformers: pip install 'frameskip[lerobot,report,vac]'; or use --source arrays",
     ),
     (
         "frameskip bench run --config smoke",
-        "`frameskip bench` needs the Meta-World harness package: run `pip install -e "
-        "benchmarks/metaworld` in the FrameSkip checkout",
+        "`frameskip bench` needs the Meta-World harness, which is not on PyPI: from a "
+        "FrameSkip source checkout, run `pip install -e benchmarks/metaworld`",
     ),
     (
         "frameskip-lerobot-train --frameskip.cache={cache} --policy.type=act",
@@ -159,7 +185,7 @@ NEEDS = [
     ),
     (
         "python -m frameskip report {cache} --out {tmp}/report",
-        "`python -m frameskip report` needs matplotlib: pip install 'frameskip[report]'",
+        "`python -m frameskip report` needs matplotlib, jinja2: pip install 'frameskip[report]'",
     ),
 ]
 
@@ -169,9 +195,22 @@ NEEDS = [
 def test_a_command_without_its_extra_prints_one_line(command, message, bare_env, bare_inputs):
     done = run(command, bare_inputs, bare_env)
     assert done.returncode == 2, done.stderr
-    assert "Traceback" not in done.stderr + done.stdout
+    assert done.stdout == ""  # nothing before the error, not even a blank line
     lines = done.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"Error: {message}"), done.stderr
+
+
+@pytest.mark.integration
+def test_a_repo_id_that_is_not_on_disk_is_said_first(bare_env, bare_inputs, tmp_path):
+    done = run(
+        "frameskip score lerobot/pushtt", bare_inputs, bare_env, HF_LEROBOT_HOME=str(tmp_path)
+    )
+    assert done.returncode == 1 and done.stdout == ""
+    assert done.stderr == (
+        f"Error: LeRobot dataset lerobot/pushtt is not on disk at {tmp_path}/lerobot/pushtt "
+        "(HF_LEROBOT_HOME/lerobot/pushtt): check the name (or give the dataset's folder as a "
+        "path); fetching it from the Hub needs lerobot: pip install 'frameskip[lerobot]'\n"
+    )
 
 
 @pytest.mark.integration

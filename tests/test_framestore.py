@@ -548,7 +548,8 @@ def test_materialize_and_info_commands(two_cameras, store, tmp_path):
     args = ["materialize", str(cache.path), "--ratio", "0.2", "--camera", WRIST]
     run = CliRunner().invoke(main, [*args, "--delta-indices=-1,0", "--out", str(out)])
     assert run.exit_code == 0, run.output
-    assert "built in" in run.output and "x the videos" in run.output
+    assert "built in" in run.output and "x the size of the videos" in run.output
+    assert "% of the size of all " in run.output and " frames decoded (" in run.output
     assert json.loads((out / "manifest.json").read_text())["cameras"] == {WRIST: [3, 48, 48]}
     again = CliRunner().invoke(main, [*args, "--delta-indices=-1,0", "--out", str(out)])
     assert "up to date" in again.output

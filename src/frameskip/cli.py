@@ -44,8 +44,8 @@ def _load_harness() -> click.Command:
         from frameskip.extras import missing_extra
 
         message = (
-            "`frameskip bench` needs the Meta-World harness package: run "
-            f"`{HARNESS_INSTALL}` in the FrameSkip checkout ({err})"
+            "`frameskip bench` needs the Meta-World harness, which is not on PyPI: from a "
+            f"FrameSkip source checkout, run `{HARNESS_INSTALL}` ({err})"
         )
         extra = missing_extra(err, "`frameskip bench`")  # the harness is there, an extra is not
         if extra is not None:
@@ -127,21 +127,10 @@ def demo(source, out, tasks, demos, vac_spec, seed, ratios, preset_name, config_
         _synthetic_demo(demos, seed, ratios, cfg)
         return
     from frameskip.cache import Cache
-    from frameskip.extras import missing_extra, require
 
-    # Before any recording: the HTML report at the end needs the report extra.
-    require("matplotlib", "report", f"`frameskip demo --source {source}` (its HTML report)")
-    require("jinja2", "report", f"`frameskip demo --source {source}` (its HTML report)")
+    _check_demo_needs(source, vac_spec)  # all of them at once, before any recording
     if source == "metaworld":
-        try:
-            from frameskip_metaworld.collect import make_metaworld_demo_dataset
-        except ImportError as err:
-            if missing_extra(err, "") is not None:
-                raise  # the harness is there, one of frameskip's extras is not
-            raise MissingExtraError(
-                f"--source metaworld needs the Meta-World harness package: run "
-                f"`{HARNESS_INSTALL}` ({err}); or use --source pick-place / arrays"
-            ) from None
+        from frameskip_metaworld.collect import make_metaworld_demo_dataset
 
         with console.status("recording Meta-World demonstrations (MuJoCo, scripted experts)"):
             with _quiet_native_output():
@@ -177,6 +166,34 @@ def demo(source, out, tasks, demos, vac_spec, seed, ratios, preset_name, config_
 
     report = build_report(cache, out / "report", dataset=root, episodes=4, seed=seed)
     console.print(f"report: {report.index} (open it in a browser; it works offline)")
+
+
+DEMO_NEEDS = {
+    # What each --source records with, then the report (its figures, pages and thumbnails).
+    "metaworld": ["lerobot", "matplotlib", "jinja2", "av"],
+    "pick-place": ["lerobot", "matplotlib", "jinja2", "av"],
+}
+VAC_NEEDS = {"dinov2": ["torch", "transformers"]}
+HARNESS_MODULES = ["frameskip_metaworld", "metaworld", "mujoco"]
+
+
+def _check_demo_needs(source: str, vac_spec: str) -> None:
+    """:class:`MissingExtraError` naming, in one line, every package ``demo --source SOURCE
+    --vac VAC`` lacks (the extras that bring them) and, for ``metaworld``, the Meta-World
+    harness (a separate install from a FrameSkip checkout)."""
+    from frameskip.extras import absent, missing_all
+
+    modules = [*DEMO_NEEDS[source], *VAC_NEEDS.get(vac_spec, [])]
+    purpose = f"`frameskip demo --source {source}`"
+    parts = [m for m in [missing_all(modules, purpose, {"torch": "vac"})] if m]
+    if source == "metaworld" and absent(HARNESS_MODULES):
+        harness = (
+            "the Meta-World harness, a separate install from a FrameSkip source checkout: "
+            f"{HARNESS_INSTALL}"
+        )
+        parts.append(f"and {harness}" if parts else f"{purpose} needs {harness}")
+    if parts:
+        raise MissingExtraError("; ".join(parts) + "; or use --source arrays (nothing to install)")
 
 
 @contextlib.contextmanager
@@ -224,10 +241,16 @@ def _synthetic_demo(n: int, seed: int, ratios: list[float], cfg) -> None:
         )
     console.print(table)
     total = int(data.lengths.sum())
-    console.print(
-        f"scored and pruned in {elapsed * 1000:.1f} ms "
-        f"({total / max(elapsed, 1e-9) / 1e6:.1f} M frames/s)"
-    )
+    console.print(f"scored and pruned in {elapsed * 1000:.1f} ms ({rate(total, elapsed)})")
+
+
+def rate(frames: int, seconds: float) -> str:
+    """``frames / seconds`` for people: ``2.4 M frames/s`` from a million up, else
+    ``52,300 frames/s`` (never ``0.0 M``); ``seconds`` <= 0 counts as 1 ns."""
+    per_second = frames / max(seconds, 1e-9)
+    if per_second >= 1e6:
+        return f"{per_second / 1e6:.1f} M frames/s"
+    return f"{per_second:,.0f} frames/s"
 
 
 def _resolve(dataset, root: str | None = None, revision: str | None = None, need: str = "data"):
@@ -421,7 +444,7 @@ def score(
             TimeElapsedColumn(),
             console=console,
             transient=True,
-            disable=not is_main,
+            disable=not (is_main and console.is_terminal),  # elsewhere: a stray blank line
         ) as bar:
             task = bar.add_task("scoring", total=source.num_frames)
 
@@ -461,12 +484,22 @@ def score(
         _print_summary(cache, time.perf_counter() - start)
 
 
+def dataset_label(dataset: dict) -> tuple[str, str]:
+    """A manifest's ``dataset`` section -> (short name, full description): the repo id or
+    the folder's name, and ``REPO_ID at /absolute/root`` or the absolute root (as recorded;
+    the name as typed at scoring time may not resolve from another folder). A dataset with
+    no root (in memory) is its name in both."""
+    root, repo_id = dataset.get("root"), dataset.get("repo_id")
+    where = root or dataset["name"]
+    short = repo_id or (Path(root).name if root else dataset["name"])
+    return short, f"{repo_id} at {where}" if repo_id else where
+
+
 def _print_summary(cache, elapsed: float | None = None) -> None:
     m = cache.manifest
-    named = m["dataset"].get("repo_id")  # a LeRobot repo id: that, and where it was read
-    label = f"{named} ({m['dataset']['name']})" if named else m["dataset"]["name"]
+    short, full = dataset_label(m["dataset"])
     table = Table(
-        title=f"{label}: {m['dataset']['episodes']} episodes, {m['dataset']['frames']:,} frames"
+        title=f"{short}: {m['dataset']['episodes']} episodes, {m['dataset']['frames']:,} frames"
     )
     for col in ("ratio", "kept frames", "achieved (frames)", "per episode mean", "min", "max"):
         table.add_column(col, justify="right")
@@ -481,12 +514,15 @@ def _print_summary(cache, elapsed: float | None = None) -> None:
         )
     console.print(table)
     failures = m.get("failures", [])
-    console.print(f"cache: {cache.path}")
+    console.print(f"dataset: {full}", soft_wrap=True, highlight=False)
+    console.print(f"cache: {cache.path}", soft_wrap=True, highlight=False)
     vac = m["vac"].get("label") or "off (uniform)"
     console.print(
         f"preset {m['config']['preset']}  config {m['config_hash']}  "
         f"dataset {m['dataset']['fingerprint'][:12]}  "
-        f"VAC: {vac}  TPI: {m['tpi_prior']['kind']}"
+        f"VAC: {vac}  TPI: {m['tpi_prior']['kind']}",
+        soft_wrap=True,
+        highlight=False,
     )
     console.print(_gripper_line(m), soft_wrap=True, highlight=False)
     identity = m["dataset"].get("episode_key")
@@ -687,8 +723,11 @@ def materialize(
     console.print(f"frame store {describe(report.path)}", soft_wrap=True)
     console.print(
         f"{state}: {report.bytes / 2**20:,.1f} MiB = {report.bytes / max(videos, 1):.1f}x the "
-        f"videos ({videos / 2**20:,.1f} MiB), {report.bytes / max(report.full_bytes, 1):.0%} of "
-        f"all frames decoded ({report.full_bytes / 2**20:,.1f} MiB)"
+        f"size of the videos ({videos / 2**20:,.1f} MiB) and "
+        f"{report.bytes / max(report.full_bytes, 1):.0%} of the size of all "
+        f"{report.total_frames:,} frames decoded "
+        f"({report.full_bytes / 2**20:,.1f} MiB)",
+        soft_wrap=True,
     )
     for key, error in report.errors.items():  # png: verified exact; jpeg: the loss
         console.print(f"{key} against the decoded video: {describe_error(error)}")

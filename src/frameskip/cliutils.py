@@ -8,18 +8,20 @@ errors into one-line command-line errors (never a traceback, never ``Aborted!``)
   subcommands run inside it) and :func:`friendly` (a decorator for a single command).
   An optional dependency that is missing becomes :class:`MissingExtraError`: one line
   naming what needs it and the ``pip install 'frameskip[EXTRA]'``, exit status 2.
+- :class:`NeedsExtras`: a click command class whose optional packages are checked before
+  its arguments, so a missing extra is said before a missing ``--out``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
 import click
 
-from frameskip.extras import missing_extra
+from frameskip.extras import missing_all, missing_extra
 from frameskip.validation import check_ratio
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -140,6 +142,24 @@ def friendly_errors(
         if hint_for_import is None:
             raise
         raise click.ClickException(f"{err} ({hint_for_import})") from None
+
+
+class NeedsExtras(click.Command):
+    """A command that needs optional packages (``needs``: top-level module names, keys of
+    :data:`~frameskip.extras.EXTRA_OF`): when any is missing, it stops with one
+    :class:`MissingExtraError` line naming all of them before its arguments are parsed (a
+    missing required option is not reported first); ``--help`` still works."""
+
+    def __init__(self, *args: Any, needs: Sequence[str] = (), **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.needs = tuple(needs)
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        if not set(args) & set(ctx.help_option_names):
+            message = missing_all(self.needs, command_name(ctx))
+            if message is not None:
+                raise MissingExtraError(message)
+        return super().parse_args(ctx, args)
 
 
 class FriendlyGroup(click.Group):

@@ -8,6 +8,8 @@ score LeRobot v3.0 / v2.1 datasets, verify caches and annotate. Everything else 
 from __future__ import annotations
 
 import importlib
+import importlib.util
+from collections.abc import Mapping, Sequence
 from types import ModuleType
 
 EXTRA_OF: dict[str, str | None] = {
@@ -81,6 +83,28 @@ def require(module: str, extra: str | None, purpose: str) -> ModuleType:
     except ImportError as exc:
         broken = None if isinstance(exc, ModuleNotFoundError) else _one_line(exc)
         raise MissingExtra(module, purpose, extra, broken=broken) from exc
+
+
+def absent(modules: Sequence[str]) -> list[str]:
+    """Those of ``modules`` (top-level names) that are not installed, in order; found with
+    ``importlib.util.find_spec``, so nothing is imported."""
+    return [m for m in modules if importlib.util.find_spec(m) is None]
+
+
+def missing_all(
+    modules: Sequence[str], purpose: str, extra_of: Mapping[str, str] | None = None
+) -> str | None:
+    """One line naming every one of ``modules`` (optional top-level modules, keys of
+    :data:`EXTRA_OF`) that is not installed and one install that brings them all, e.g.
+    ``PURPOSE needs matplotlib, av: pip install 'frameskip[report,vac]'``; None when all
+    are installed. ``extra_of`` overrides :data:`EXTRA_OF` where the purpose has its own
+    extra (``{"torch": "vac"}``). Nothing is imported (:func:`absent`)."""
+    names = absent(modules)
+    if not names:
+        return None
+    extra = {**EXTRA_OF, **(extra_of or {})}
+    extras = list(dict.fromkeys(str(extra[m]) for m in names))
+    return f"{purpose} needs {', '.join(names)}: {install_command(names[0], ','.join(extras))}"
 
 
 def missing_extra(err: BaseException, purpose: str) -> MissingExtra | None:

@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from frameskip.cliutils import RATIOS, friendly
+from frameskip.cliutils import RATIOS, NeedsExtras, friendly
 from frameskip.extras import require
 
 console = Console()
@@ -90,7 +90,7 @@ thumbnails_option = click.option(
 )
 
 
-@click.command("inspect")
+@click.command("inspect", cls=NeedsExtras, needs=["matplotlib"])
 @click.argument("cache_dir", metavar="CACHE", type=click.Path(exists=True, file_okay=False))
 @click.option("--episode", "-e", type=int, required=True, help="Episode index.")
 @dataset_option
@@ -173,7 +173,7 @@ def _warn_mismatch(link) -> None:
         )
 
 
-@click.command("report")
+@click.command("report", cls=NeedsExtras, needs=["matplotlib", "jinja2"])
 @click.argument("cache_dir", metavar="CACHE", type=click.Path(exists=True, file_okay=False))
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Report directory.")
 @dataset_option
