@@ -6,8 +6,10 @@ by tests/test_readme.py.
 """
 
 import importlib.util
+import re
 from pathlib import Path
 
+import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,3 +59,42 @@ def test_sphinx_roles_become_inline_code():
         "Use `Cache` or `prune` (`load`);\nthe layout:\n\n    a b\n\n"
         "``code`` and a time 10:30 stay."
     )
+
+
+# Display names the extras tables use where they differ from the distribution's name.
+SHOWN_AS = {"tensorflow-cpu": "tensorflow", "av": "pyav", "mkdocs-material": "material"}
+
+
+def _squash(text: str) -> str:
+    return re.sub(r"[-_\s]", "", text.lower())
+
+
+def extras_table(text: str) -> dict[str, str]:
+    """The ``| extra | brings | ... |`` table of a page: extra name ('' for the bare
+    install's ``(none)`` row) -> its "brings" cell."""
+    rows: dict[str, str] = {}
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("| extra | brings |"))
+    for line in lines[start + 2 :]:
+        if not line.startswith("|"):
+            break
+        first, brings = (cell.strip() for cell in line.strip("|").split("|")[:2])
+        for name in re.findall(r"`([\w-]+)`", first) or [""]:
+            rows[name] = brings
+    return rows
+
+
+@pytest.mark.parametrize("page", ["README.md", "docs/getting-started.md"])
+def test_the_extras_table_names_what_each_extra_installs(page):
+    tomllib = pytest.importorskip("tomllib")
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    wanted = {"": project["dependencies"], **project["optional-dependencies"]}
+    table = extras_table((ROOT / page).read_text(encoding="utf-8"))
+    assert sorted(table) == sorted(wanted), f"{page}: the table's extras differ from pyproject"
+    for extra, requirements in wanted.items():
+        for requirement in requirements:
+            name = re.match(r"[A-Za-z0-9._-]+", requirement).group(0).lower()
+            shown = SHOWN_AS.get(name, name)
+            assert _squash(shown) in _squash(table[extra]), (
+                f"{page}: the {extra or '(none)'} row does not name {name} ({requirement})"
+            )
