@@ -52,7 +52,7 @@ test-fast: setup  ## the fast core only (no slow or integration tests), in secon
 # not render fails the build. (No --quiet: it hides the warnings strict mode counts.)
 docs: setup
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
-	@echo "docs: site/index.html"
+	@echo "docs: site/index.html (open it as a file, search included; or serve it: python -m http.server -d site 8000)"
 
 format: setup
 	$(BIN)/ruff format .

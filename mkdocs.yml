@@ -7,7 +7,8 @@ site_description: >-
 docs_dir: docs
 site_dir: site
 strict: true
-# Pages as page.html, so the site opens from disk (file://) as well as from a server.
+# Pages as page.html, so the site opens from disk (file://) as well as from a server; the
+# offline plugin (below) makes search work there too.
 use_directory_urls: false
 # The griffe extension the reference uses (docs/hooks/), not a page.
 exclude_docs: |
@@ -63,6 +64,10 @@ nav:
       - frameskip.report: reference/report.md
       - frameskip.visual: reference/visual.md
 
+# Code blocks wrap inside the column, wide tables fit or scroll, contents entries wrap.
+extra_css:
+  - stylesheets/extra.css
+
 markdown_extensions:
   - admonition
   - attr_list
@@ -71,12 +76,16 @@ markdown_extensions:
   - toc:
       permalink: true
   - pymdownx.details
-  - pymdownx.highlight
+  - pymdownx.highlight:
+      pygments_lang_class: true  # language-bash etc. on each block, for extra.css
   - pymdownx.inlinehilite
   - pymdownx.superfences
 
 plugins:
   - search
+  # The search index inlined into the pages: search works on site/index.html opened as a
+  # file, with no server (a served site works as well).
+  - offline
   - mkdocstrings:
       default_handler: python
       handlers:

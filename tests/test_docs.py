@@ -5,8 +5,15 @@ The build itself (`mkdocs build --strict`: links, anchors, references, docstring
 by tests/test_readme.py.
 """
 
+import html
 import importlib.util
+import json
+import os
 import re
+import shutil
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -98,3 +105,104 @@ def test_the_extras_table_names_what_each_extra_installs(page):
             assert _squash(shown) in _squash(table[extra]), (
                 f"{page}: the {extra or '(none)'} row does not name {name} ({requirement})"
             )
+
+
+# ------------------------------------------------------- the built site, laid out by Chromium
+
+LAYOUT_PROBE = """<!doctype html><html><body>
+<iframe id="page" src="PAGE" style="width:1280px;height:1600px;border:0"></iframe>
+<script>
+const frame = document.getElementById("page");
+function check() {
+  const d = frame.contentDocument, out = [];
+  const column = d.querySelector(".md-content__inner").getBoundingClientRect();
+  const start = (node) => node.textContent.trim().slice(0, 40);
+  for (const code of d.querySelectorAll(".md-content pre > code")) {
+    const box = code.getBoundingClientRect();
+    if (box.right > column.right + 1) out.push("code past the column: " + start(code));
+    const wraps = code.closest(".language-bash, .language-python, .language-yaml");
+    if (wraps && code.scrollWidth > code.clientWidth + 1) out.push("code clipped: " + start(code));
+    const nav = code.closest(".highlight").querySelector(".md-code__nav");
+    const end = box.right - parseFloat(getComputedStyle(code).paddingRight);
+    if (nav && end > nav.getBoundingClientRect().left + 1) out.push("copy on text: " + start(code));
+  }
+  for (const table of d.querySelectorAll(".md-content table")) {
+    const right = table.getBoundingClientRect().right;
+    if (table.scrollWidth > table.clientWidth + 1 || right > column.right + 1)
+      out.push("table wider than the column: " + start(table));
+  }
+  for (const entry of d.querySelectorAll(".md-sidebar--secondary .md-ellipsis")) {
+    if (entry.scrollWidth > entry.clientWidth + 1) out.push("contents entry cut: " + start(entry));
+  }
+  const codes = d.querySelectorAll(".md-content pre > code").length;
+  document.body.setAttribute("data-layout", JSON.stringify({codes, problems: out}));
+}
+frame.addEventListener("load", () => setTimeout(check, 1000));
+</script></body></html>
+"""
+"""A page that lays out one page of the site in a 1280 px frame (two sidebars and the column)
+and records what does not fit: code past the column, a command or code block that needs
+scrolling, a copy button over text, a table wider than the column, a cut contents entry."""
+
+
+@pytest.fixture(scope="module")
+def built_site(tmp_path_factory):
+    """The site as `make docs` builds it (strict), into a temporary folder."""
+    site = tmp_path_factory.mktemp("site") / "site"
+    env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
+    command = [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)]
+    done = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return site
+
+
+def test_search_works_on_the_site_opened_as_a_file(built_site):
+    # The offline plugin writes the index as a script, which the theme loads from file://
+    # (where it cannot fetch the JSON index).
+    script = (built_site / "search" / "search_index.js").read_text(encoding="utf-8")
+    assert script.startswith("var __index = {") and '"location":"guide/store.html"' in script
+    assert "stylesheets/extra.css" in (built_site / "index.html").read_text(encoding="utf-8")
+
+
+def lay_out(chromium: str, site: Path, page: str) -> dict:
+    """What :data:`LAYOUT_PROBE` records for ``page`` (a path under ``site``)."""
+    probe = site / "layout-probe.html"
+    probe.write_text(LAYOUT_PROBE.replace("PAGE", page), encoding="utf-8")
+    with tempfile.TemporaryDirectory(prefix="frameskip-chromium-") as profile:
+        flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"]
+        command = [
+            chromium,
+            *flags,
+            "--disable-background-networking",
+            "--allow-file-access-from-files",
+            "--virtual-time-budget=20000",
+            f"--user-data-dir={profile}",
+            "--dump-dom",
+            probe.as_uri(),
+        ]
+        done = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    found = re.search(r'data-layout="([^"]*)"', done.stdout)
+    assert found, f"{page}: Chromium recorded no layout ({done.stderr[-1000:]})"
+    return json.loads(html.unescape(found.group(1)))
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_every_page_fits_its_column(built_site):
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        pytest.skip("Chromium is not installed (`make system-deps` installs it)")
+    pages = sorted(
+        p.relative_to(built_site).as_posix()
+        for p in built_site.rglob("*.html")
+        if p.name not in ("404.html", "layout-probe.html")
+    )
+    assert {"index.html", "results.html", "guide/store.html"} <= set(pages)
+    problems = {}
+    for page in pages:
+        layout = lay_out(chromium, built_site, page)
+        if page == "guide/store.html":  # the probe does see the blocks
+            assert layout["codes"] >= 4
+        if layout["problems"]:
+            problems[page] = layout["problems"]
+    assert problems == {}
