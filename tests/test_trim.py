@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pytest
 
+from frameskip.testing import SMALL_ACT
 from frameskip.trim import TRIM_FILE, plan_trim, temp_folders, write_trimmed
 
 HEAD, TAIL = 12, 20
@@ -188,15 +189,7 @@ def test_unpatched_lerobot_train_runs_on_a_trimmed_dataset(idle_dataset, tmp_pat
         "--policy.device=cpu",
         "--policy.push_to_hub=false",
         "--policy.pretrained_backbone_weights=null",
-        "--policy.chunk_size=8",
-        "--policy.n_action_steps=8",
-        "--policy.dim_model=32",
-        "--policy.n_heads=2",
-        "--policy.dim_feedforward=64",
-        "--policy.n_encoder_layers=1",
-        "--policy.n_decoder_layers=1",
-        "--policy.n_vae_encoder_layers=1",
-        "--policy.latent_dim=4",
+        *SMALL_ACT,
         "--batch_size=4",
         "--steps=2",
         "--log_freq=1",
