@@ -288,3 +288,25 @@ def test_the_demos_default_folder_is_ignored_by_git():
         ["git", "check-ignore", "-q", f"{out}/report/index.html"], cwd=root, timeout=60
     )
     assert done.returncode == 0, f"{out}/ (what `make demo` writes) is not in .gitignore"
+
+
+def test_info_reports_the_near_static_share_by_head_tail_and_internal(tmp_path):
+    from frameskip import Cache
+    from frameskip.sources import MemorySource
+
+    rng = np.random.default_rng(0)
+    episodes = []
+    for head, tail in ((10, 30), (0, 0)):
+        moving = np.cumsum(rng.uniform(0.5, 1.0, size=(60, 3)), axis=0)
+        a = np.concatenate(
+            [np.repeat(moving[:1], head, 0), moving, np.repeat(moving[-1:], tail, 0)]
+        )
+        episodes.append(a)
+    cache = Cache.build(MemorySource(episodes), ratios=[0.2], out=tmp_path / "c")
+    info = CliRunner().invoke(main, ["info", str(tmp_path / "c")])
+    assert info.exit_code == 0, info.output
+    (line,) = [x for x in info.output.splitlines() if x.startswith("near-static")]
+    # 11 head frames (the first moving frame's change is 0 too), 30 tail, of 160
+    assert "25.6% of frames (head 6.9%, tail 18.8%, internal 0.0%)" in line
+    assert "most: 0 (41%), 1 (0%)" in line and "frameskip trim" in line
+    assert cache.num_frames == 160

@@ -53,3 +53,24 @@ def test_a_v21_dataset_is_refused_in_one_line(lerobot_v21, tmp_path):
     assert res.exit_code == 1
     assert "lerobot-v2.1; trim writes LeRobot v3.0 datasets" in res.output
     assert len(res.output.strip().splitlines()) == 1
+
+
+@pytest.mark.integration
+def test_export_writes_the_columns_and_refuses_a_cache_of_other_data(
+    idle_dataset, lerobot_v30_real, tmp_path
+):
+    from frameskip import Cache
+    from frameskip.export import read_columns
+
+    cache = Cache.build(idle_dataset, ratios=[0.2, 1.0], out=tmp_path / "cache")
+    out = tmp_path / "new"
+    args = ["export", str(idle_dataset), "--cache", str(cache.path), "--out", str(out)]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 0, res.output
+    assert f"config {cache.config_hash}" in res.output
+    assert read_columns(out)["frameskip.keep_r0.2"].sum() == len(cache.retained_global(0.2)[0])
+    other = Cache.build(lerobot_v30_real, ratios=[0.2], out=tmp_path / "other")
+    args = ["export", str(idle_dataset), "--cache", str(other.path), "--out", str(tmp_path / "n")]
+    refused = CliRunner().invoke(main, args)
+    assert refused.exit_code == 1 and "fingerprints differ" in refused.output
+    assert not (tmp_path / "n").exists()

@@ -131,3 +131,23 @@ def test_signals_need_what_they_read():
     np.testing.assert_array_equal(
         motion_signal(None, seg, signal="change", change=change), [1.0, 1.0, 0.0, 0.0, 2.0]
     )
+
+
+def test_the_stored_change_gives_the_same_frames_and_a_summary_ranks_episodes():
+    from frameskip.cues.avi import action_change
+    from frameskip.idle import idle_of_change, idle_summary
+
+    t = np.arange(50, dtype=np.float64)
+    moving = np.stack([t, 2 * t], axis=1)
+    a = np.concatenate([np.repeat(moving[:1], 10, 0), moving, np.repeat(moving[-1:], 5, 0)])
+    b = moving.copy()
+    seg = Segments.from_lengths([65, 50], [3, 8])
+    actions = np.concatenate([a, b])
+    _, change = action_change(actions, seg)
+    stored = idle_of_change(change, seg)
+    direct = idle_frames(motion_signal(actions, seg, signal="change"), seg)
+    np.testing.assert_array_equal(stored.mask, direct.mask)
+    s = idle_summary(stored, seg, top=1)
+    assert s["share"] == pytest.approx(16 / 115)  # 11 head (t=10 repeats t=9) + 5 tail
+    assert s["head"] == pytest.approx(11 / 115) and s["tail"] == pytest.approx(5 / 115)
+    assert [e["episode_index"] for e in s["episodes"]] == [3]

@@ -525,6 +525,7 @@ def _print_summary(cache, elapsed: float | None = None) -> None:
         highlight=False,
     )
     console.print(_gripper_line(m), soft_wrap=True, highlight=False)
+    console.print(_idle_line(cache), soft_wrap=True, highlight=False)
     identity = m["dataset"].get("episode_key")
     if identity is not None:
         console.print(
@@ -548,6 +549,23 @@ def _print_summary(cache, elapsed: float | None = None) -> None:
                 f"time: {elapsed:.2f} s (read {cache.timings.read:.2f} s, "
                 f"score {cache.timings.score:.2f} s)"
             )
+
+
+def _idle_line(cache) -> str:
+    """The near-static share of the cached dataset, from its stored action change (the
+    ``idle-trim`` preset's criterion with the ``change`` signal)."""
+    from frameskip.idle import idle_summary
+    from frameskip.report.stats import cache_idle
+
+    p = cache.config.pruning
+    s = idle_summary(*cache_idle(cache))
+    worst = ", ".join(f"{e['episode_index']} ({e['share']:.0%})" for e in s["episodes"])
+    return (
+        f"near-static (action change <= {p.idle_threshold:g} x the episode's 95th "
+        f"percentile, runs >= {p.idle_min_run}): {s['share']:.1%} of frames (head "
+        f"{s['head']:.1%}, tail {s['tail']:.1%}, internal {s['internal']:.1%}); most: {worst}"
+        + ("  (`frameskip trim` cuts heads and tails)" if s["head"] + s["tail"] > 0.05 else "")
+    )
 
 
 def _gripper_line(manifest: dict) -> str:

@@ -1,4 +1,5 @@
-"""Commands that write a new dataset (click), registered on ``frameskip``: ``trim``."""
+"""Commands that write a new dataset (click), registered on ``frameskip``: ``trim`` and
+``export``."""
 
 from __future__ import annotations
 
@@ -49,6 +50,19 @@ def trim_table(plan, title: str) -> Table:
     return table
 
 
+def _new_dataset_options(fn):
+    """``--repo-id`` (of the new dataset) and ``--root`` (of the DATASET repo id)."""
+    fn = click.option(
+        "--root",
+        type=click.Path(file_okay=False),
+        default=None,
+        help="LeRobot: the folder of the DATASET repo id.",
+    )(fn)
+    return click.option(
+        "--repo-id", default=None, help="The new dataset's repo id [frameskip/<out name>]."
+    )(fn)
+
+
 @click.command("trim")
 @click.argument("dataset")
 @click.option("--out", type=click.Path(file_okay=False), help="The new dataset's folder.")
@@ -75,13 +89,7 @@ def trim_table(plan, title: str) -> Table:
 )
 @click.option("--min-run", type=click.IntRange(min=1), default=None, help="Shortest idle run [5].")
 @click.option("--dry-run", is_flag=True, help="Print what would be cut; write nothing.")
-@click.option("--repo-id", default=None, help="The new dataset's repo id [frameskip/<out name>].")
-@click.option(
-    "--root",
-    type=click.Path(file_okay=False),
-    default=None,
-    help="LeRobot: the folder of the DATASET repo id.",
-)
+@_new_dataset_options
 def trim_command(dataset, out, internal, signal, threshold, min_run, dry_run, repo_id, root):
     """Write a copy of a LeRobot v3.0 dataset without the near-static head and tail of every
     episode (and, with --internal, the middle of long internal pauses), through LeRobot's own
@@ -139,4 +147,46 @@ def trim_command(dataset, out, internal, signal, threshold, min_run, dry_run, re
     )
 
 
-COMMANDS = (trim_command,)
+@click.command("export")
+@click.argument("dataset")
+@click.option(
+    "--cache",
+    "cache_dir",
+    required=True,
+    type=click.Path(file_okay=False, exists=True),
+    help="The cache whose scores and views are written (from `frameskip score`).",
+)
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="The new dataset.")
+@_new_dataset_options
+def export_command(dataset, cache_dir, out, repo_id, root):
+    """Write a copy of a LeRobot v3.0 dataset with FrameSkip's per-frame columns:
+    frameskip.importance, .avi, .vac, .tpi and one frameskip.keep_r<ratio> flag per cached
+    ratio (through LeRobot's add_features; the cache's config hash in
+    meta/frameskip_export.json), for loaders that use none of FrameSkip's code."""
+    from frameskip.cache import Cache
+    from frameskip.cli import _resolve
+    from frameskip.export import write_export
+    from frameskip.sources import open_source
+
+    resolved = _resolve(dataset, root)
+    cache = Cache.load(cache_dir)
+    source = open_source(resolved)
+    if source.format != "lerobot-v3.0":
+        raise click.ClickException(
+            f"{source.root} is {source.format}; export writes LeRobot v3.0 datasets"
+        )
+    if source.fingerprint() != cache.fingerprint:
+        raise click.ClickException(
+            f"the cache {cache_dir} was scored for other data than {source.root} "
+            "(their fingerprints differ); score this dataset first"
+        )
+    with console.status("writing through LeRobot's add_features"):
+        path = write_export(resolved.path, cache, out, repo_id=repo_id)
+    ratios = ", ".join(f"{r:g}" for r in cache.ratios if r < 1.0)
+    console.print(
+        f"wrote {path}: scores and keep flags at {ratios} (config {cache.config_hash})",
+        soft_wrap=True,
+    )
+
+
+COMMANDS = (trim_command, export_command)

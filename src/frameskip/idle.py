@@ -200,3 +200,27 @@ def idle_table(idle: IdleFrames, segments: Segments) -> list[dict]:
         }
         for i in range(segments.n_trajectories)
     ]
+
+
+def idle_of_change(
+    change: np.ndarray, segments: Segments, *, threshold: float = 0.05, min_run: int = 5
+) -> IdleFrames:
+    """Near-static frames from a stored action change (N,) (``||a_t - a_{t-1}||``, 0 at
+    frame 0, as a cache keeps it): the ``change`` signal without the actions."""
+    motion = motion_signal(None, segments, signal="change", change=change)
+    return idle_frames(motion, segments, threshold=threshold, min_run=min_run)
+
+
+def idle_summary(idle: IdleFrames, segments: Segments, top: int = 3) -> dict:
+    """Shares of all frames (total, head, tail, internal) and the ``top`` episodes with the
+    largest near-static share: ``{"share", "head", "tail", "internal", "episodes": [...]}``."""
+    n = max(segments.n_frames, 1)
+    rows = idle_table(idle, segments)
+    worst = sorted(rows, key=lambda r: (-r["share"], r["episode_index"]))[:top]
+    return {
+        "share": idle.share,
+        "head": float(idle.head.sum() / n),
+        "tail": float(idle.tail.sum() / n),
+        "internal": float(idle.internal.sum() / n),
+        "episodes": worst,
+    }

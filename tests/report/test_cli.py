@@ -22,6 +22,11 @@ def test_inspect_writes_the_figure_with_thumbnails(real_full, lerobot_v30_real, 
     )
     assert result.exit_code == 0, result.output
     assert f"episode 1 -> {out}" in result.output
+    from frameskip.idle import idle_table
+    from frameskip.report.stats import cache_idle
+
+    row = idle_table(*cache_idle(real_full))[real_full.position(1)]
+    assert f"episode 1: near-static {row['share']:.0%} of {row['frames']} frames" in result.output
     image = np.asarray(Image.open(out).convert("RGB"))
     assert image.shape[1] == 600 and image.std() > 20  # 12 in at 50 dpi
 

@@ -100,6 +100,17 @@ def test_summary_page_content(report, real_full):
     vac_row = summary["correlation"]["matrix"][1]
     assert vac_row == [None] * 5  # VAC is off: uniform, no correlation
     assert summary["sampled_episodes"] == result.sampled.tolist()
+    # the near-static share, by run kind and per episode, with the idle-trim criterion
+    from frameskip.idle import idle_of_change
+    from frameskip.segments import Segments
+
+    idle = summary["near_static"]
+    segments = Segments.from_lengths(real_full.lengths, real_full.episodes)
+    expected = idle_of_change(np.asarray(real_full.all_scores()["action_change"]), segments)
+    assert idle["share"] == pytest.approx(expected.share)
+    assert [r["head"] for r in idle["per_episode"]] == expected.head.tolist()
+    assert len(idle["per_episode"]) == 8 and "95th percentile" in idle["criterion"]
+    assert "near-static" in text and "head / tail / internal" in text
 
 
 def test_episode_page_content(report):

@@ -17,6 +17,20 @@ console = Console()
 REPORT_EXTRA = "the report commands need: pip install 'frameskip[report]'"
 
 
+def _idle_of_episode(cache, episode: int) -> str:
+    """One line: the episode's near-static frames by run kind (the idle-trim criterion)."""
+    from frameskip.idle import idle_table
+    from frameskip.report.stats import cache_idle
+
+    idle, segments = cache_idle(cache)
+    row = idle_table(idle, segments)[cache.position(episode)]
+    return (
+        f"episode {episode}: near-static {row['share']:.0%} of {row['frames']} frames (head "
+        f"{row['head']}, tail {row['tail']}, internal {row['internal']} in "
+        f"{row['internal_runs']} runs)"
+    )
+
+
 def _load(path):
     from frameskip.cache import Cache
 
@@ -161,6 +175,7 @@ def inspect_command(
             "no dataset available: drawn without thumbnails (pass --dataset ROOT)", soft_wrap=True
         )
     _warn_mismatch(link)
+    console.print(_idle_of_episode(cache, episode), soft_wrap=True, highlight=False)
     console.print(f"episode {episode} -> {out}", soft_wrap=True)
 
 

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from frameskip.idle import idle_summary, idle_table
 from frameskip.report import figures, stats
 from frameskip.report.dataset import open_dataset
 
@@ -137,6 +138,8 @@ def build_report(
     )
     report("summary", 3, steps)
     by_task = stats.retention_by_task(cache, tasks, ratios) if tasks is not None else None
+    idle, idle_segments = stats.cache_idle(cache)
+    idle_rows = {r["episode_index"]: r for r in idle_table(idle, idle_segments)}
     report("summary", 4, steps)
 
     env = _environment()
@@ -164,6 +167,7 @@ def build_report(
             "kept": [int(view.retained[r].size) for r in ratios],
             "forced": int(view.forced.size),
             "transitions": view.transitions.tolist(),
+            "idle": idle_rows[episode],
             "image": image,
         }
         episode_rows.append(row)
@@ -229,6 +233,11 @@ def build_report(
             for t in by_task
         ],
         "failures": failures,
+        "near_static": {
+            **idle_summary(idle, idle_segments, top=0),
+            "criterion": _idle_criterion(cache),
+            "per_episode": list(idle_rows.values()),
+        },
         "sampled_episodes": sampled.tolist(),
         "seed": seed,
     }
@@ -251,7 +260,7 @@ def build_report(
         sampled=sampled.size,
         seed=seed,
         all_episodes=int(cache.episodes.size),
-        facts=_facts(manifest, link),
+        facts=[*_facts(manifest, link), _idle_fact(idle, idle_segments, cache)],
         cue_notes=figures.cue_notes(cache),
     )
     index = out / "index.html"
@@ -266,6 +275,24 @@ def build_report(
         sampled=sampled,
         seconds=seconds,
         dataset_mismatches=[] if link is None else list(link.mismatches),
+    )
+
+
+def _idle_criterion(cache) -> str:
+    p = cache.config.pruning
+    return (
+        f"action change <= {p.idle_threshold:g} x the episode's 95th percentile, "
+        f"in runs of >= {p.idle_min_run} frames"
+    )
+
+
+def _idle_fact(idle, segments, cache) -> tuple[str, str]:
+    """The dataset section's near-static row: shares of all frames by run kind."""
+    s = idle_summary(idle, segments, top=0)
+    return (
+        "near-static",
+        f"{s['share']:.1%} of frames: head {s['head']:.1%}, tail {s['tail']:.1%}, internal "
+        f"{s['internal']:.1%} ({_idle_criterion(cache)})",
     )
 
 

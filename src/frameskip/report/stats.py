@@ -200,3 +200,17 @@ def retention_by_task(
         for i, name in enumerate(names)
     ]
     return sorted(rows, key=lambda row: -row.frames)
+
+
+def cache_idle(cache):
+    """Near-static frames of a cached dataset from its stored action change, with the
+    cache's ``idle_threshold`` / ``idle_min_run`` (the ``idle-trim`` criterion, signal
+    ``change``): ``(IdleFrames, Segments)``."""
+    from frameskip.idle import idle_of_change
+    from frameskip.segments import Segments
+
+    p = cache.config.pruning
+    segments = Segments.from_lengths(np.asarray(cache.lengths), np.asarray(cache.episodes))
+    change = np.asarray(cache.all_scores()["action_change"])
+    idle = idle_of_change(change, segments, threshold=p.idle_threshold, min_run=p.idle_min_run)
+    return idle, segments
