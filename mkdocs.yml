@@ -47,6 +47,7 @@ nav:
       - Training with LeRobot: guide/training-lerobot.md
       - tf.data and RLDS: guide/tfdata-rlds.md
       - The frame store: guide/store.md
+      - Trimming and exporting: guide/trim-export.md
       - The Meta-World harness: guide/harness.md
       - Performance: guide/performance.md
       - Configuration: guide/configuration.md
