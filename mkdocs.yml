@@ -61,6 +61,7 @@ nav:
       - frameskip.training: reference/training.md
       - frameskip.framestore: reference/framestore.md
       - frameskip.report: reference/report.md
+      - frameskip.stats: reference/stats.md
       - frameskip.visual: reference/visual.md
 
 markdown_extensions:

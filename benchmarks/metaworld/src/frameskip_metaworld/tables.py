@@ -39,12 +39,20 @@ import numpy as np
 
 from frameskip.config import PruningConfig
 from frameskip.prune import target_counts
+from frameskip.stats import (  # noqa: F401 - re-exported: the harness's names for them
+    BOOTSTRAP,
+    CONFIDENCE,
+    bootstrap_delta,
+    minimum_detectable_effect,
+    paired_delta,
+    seed_interval,
+    t_power_quantile,
+    t_quantile,
+)
 from frameskip_metaworld.config import FULL_FRAME, ORACLE, BenchConfig, RunSpec
 
 logger = logging.getLogger(__name__)
 
-CONFIDENCE = 0.95
-BOOTSTRAP = 4000
 EVENT_WINDOW = 2
 PHASES = ("approach", "carry", "release")
 SEGMENTS = ("pauses", "slow", "jitters", "idle_head", "idle_hold")
@@ -55,131 +63,7 @@ the top this-share of retained frames (by weight); an even spread gives this sha
 K_MIN = PruningConfig().k_min
 
 
-# -- statistics -----------------------------------------------------------------------------------
-
-
-def t_quantile(df: int, q: float = 0.975) -> float:
-    try:
-        from scipy.stats import t
-
-        return float(t.ppf(q, df))
-    except ImportError:  # pragma: no cover - scipy comes with scikit-learn
-        table = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365}
-        return table.get(df, 1.96)
-
-
-def seed_interval(values: Sequence[float]) -> dict:
-    """Mean and 95% Student-t interval over seeds (no interval with one seed)."""
-    x = np.asarray(values, dtype=np.float64)
-    n = x.size
-    mean = float(x.mean()) if n else float("nan")
-    if n < 2:
-        return {"mean": mean, "lo": None, "hi": None, "half": None, "n_seeds": int(n)}
-    half = t_quantile(n - 1) * float(x.std(ddof=1)) / math.sqrt(n)
-    return {"mean": mean, "lo": mean - half, "hi": mean + half, "half": half, "n_seeds": int(n)}
-
-
-def t_power_quantile(df: int, power: float = 0.8) -> float:
-    """Student-t quantile at ``power`` (one-sided), for the detectable-effect formula."""
-    try:
-        from scipy.stats import t
-
-        return float(t.ppf(power, df))
-    except ImportError:  # pragma: no cover - scipy comes with scikit-learn
-        return 0.8416
-
-
-def minimum_detectable_effect(per_seed: Sequence[float], power: float = 0.8) -> float | None:
-    """Smallest true paired difference a two-sided 5% paired t-test over these seeds detects
-    with probability ``power``: ``(t_{0.975, n-1} + t_{power, n-1}) * sd / sqrt(n)``, sd the
-    observed SD of the per-seed differences. None with fewer than 2 seeds."""
-    x = np.asarray(per_seed, dtype=np.float64)
-    n = x.size
-    if n < 2:
-        return None
-    sd = float(x.std(ddof=1))
-    return (t_quantile(n - 1) + t_power_quantile(n - 1, power)) * sd / math.sqrt(n)
-
-
-def bootstrap_delta(
-    arm: Sequence[np.ndarray], baseline: Sequence[np.ndarray], reps: int = BOOTSTRAP, seed: int = 0
-) -> dict:
-    """Difference of task-averaged success (arm - baseline), two-level bootstrap.
-
-    Each argument is a list over seeds of (tasks, episodes) bool arrays. Returns the point
-    difference and the 2.5% / 97.5% bootstrap quantiles.
-    """
-    rng = np.random.default_rng(seed)
-
-    def draws(runs) -> np.ndarray:
-        x = np.stack([np.asarray(r, dtype=np.float64) for r in runs])  # (S, T, E)
-        n_seeds, n_tasks, n_eps = x.shape
-        seeds = rng.integers(0, n_seeds, size=(reps, n_seeds))
-        eps = rng.integers(0, n_eps, size=(reps, n_seeds, n_tasks, n_eps))
-        picked = x[seeds[:, :, None, None], np.arange(n_tasks)[None, None, :, None], eps]
-        return picked.mean(axis=(1, 2, 3))  # (reps,)
-
-    point = float(np.mean([np.mean(r) for r in arm]) - np.mean([np.mean(r) for r in baseline]))
-    diffs = draws(arm) - draws(baseline)
-    lo, hi = np.quantile(diffs, [0.025, 0.975])
-    return {"mean": point, "lo": float(lo), "hi": float(hi)}
-
-
-def paired_delta(
-    arm: dict[int, np.ndarray],
-    baseline: dict[int, np.ndarray],
-    reps: int = BOOTSTRAP,
-    seed: int = 0,
-) -> dict | None:
-    """Paired difference of task-averaged success (arm - baseline) over the common seeds.
-
-    Each argument maps a training seed to its (tasks, episodes) bool array of the *same*
-    evaluation episodes. Returns the mean per-seed difference, its 95% Student-t interval
-    over seeds (``t_lo``, ``t_hi``; None with one seed), the 95% paired bootstrap interval
-    (``boot_lo``, ``boot_hi``), the minimum detectable effect at 80% power (``mde``, see
-    :func:`minimum_detectable_effect`), the SD of the per-seed differences and the
-    per-seed differences. None without a common seed.
-
-    The bootstrap is crossed, as the design is: every seed of both arms is evaluated on the
-    same episodes, so a replicate draws the seeds once (shared by the arms) and, per task,
-    the episodes once (shared by the arms *and* by every seed), instead of counting episode
-    noise once per seed.
-    """
-    seeds = sorted(set(arm) & set(baseline))
-    if not seeds:
-        return None
-    a = np.stack([np.asarray(arm[k], dtype=np.float64) for k in seeds])
-    b = np.stack([np.asarray(baseline[k], dtype=np.float64) for k in seeds])
-    if a.shape != b.shape:
-        raise ValueError(f"paired arms need the same episodes: {a.shape} vs {b.shape}")
-    diff = a - b  # (S, T, E)
-    per_seed = diff.mean(axis=(1, 2))
-    stat = seed_interval(per_seed)
-    rng = np.random.default_rng(seed)
-    n_seeds, n_tasks, n_eps = diff.shape
-    pick_seeds = rng.integers(0, n_seeds, size=(reps, n_seeds))
-    draws = np.empty(reps)
-    for lo_rep in range(0, reps, 250):  # bounded temporaries: (250, S, T, E)
-        n_rep = min(250, reps - lo_rep)
-        eps = rng.integers(0, n_eps, size=(n_rep, 1, n_tasks, n_eps))
-        seeds_ = pick_seeds[lo_rep : lo_rep + n_rep, :, None, None]
-        draws[lo_rep : lo_rep + n_rep] = diff[
-            seeds_, np.arange(n_tasks)[None, None, :, None], eps
-        ].mean(axis=(1, 2, 3))
-    lo, hi = np.quantile(draws, [0.025, 0.975])
-    return {
-        "mean": float(per_seed.mean()),
-        "t_lo": stat["lo"],
-        "t_hi": stat["hi"],
-        "t_half": stat["half"],
-        "boot_lo": float(lo),
-        "boot_hi": float(hi),
-        "mde": minimum_detectable_effect(per_seed),
-        "sd": float(per_seed.std(ddof=1)) if n_seeds > 1 else None,
-        "n_seeds": n_seeds,
-        "seeds": seeds,
-        "per_seed": [float(x) for x in per_seed],
-    }
+# -- statistics (the paired t-interval, crossed bootstrap and MDE: frameskip.stats) --------------
 
 
 def steps_to_reach(steps: Sequence[int], curve: Sequence[float], target: float) -> dict:

@@ -3,7 +3,7 @@
 An *arm* is one (variant, ratio) cell of a configuration (``variants`` at ``pruned_ratio``
 plus ``arms``), full-frame at 1.0. For every arm and checkpoint this module gives the mean
 success over seeds (95% t), the paired difference (per-seed differences; 95% t-interval,
-crossed bootstrap, MDE: :func:`frameskip_metaworld.tables.paired_delta`) to
+crossed bootstrap, MDE: :func:`frameskip.stats.paired_delta`) to
 
 * full-frame;
 * ``random`` at a *matched* retention: the ``random`` arm whose achieved ratio is nearest
