@@ -190,3 +190,91 @@ def test_lerobot_train_script_fetches_scheduled_ratios(lerobot_v30_real, lerobot
     for i, r, j in fetched:
         assert j == (i if r == 1.0 else lerobot_cache.remap_global(i, r)), (i, r, j)
     assert any(i != j for i, r, j in fetched[4:16] if r == 0.2)  # pruned batches do remap
+
+
+TWO_RUNS = """
+import json, sys
+import lerobot.scripts.lerobot_train as train_module
+from frameskip.training import dataset as ds_mod
+from frameskip.training.lerobot_train import main
+patched = ("make_train_eval_datasets", "EpisodeAwareSampler", "MetricsTracker")
+unpatched = {name: getattr(train_module, name) for name in patched}
+original = ds_mod.FrameSkipDataset.__getitems__
+fetched = []
+def recording(self, items):
+    fetched.append([[int(i), float(r)] for i, r in items])
+    return original(self, items)
+ds_mod.FrameSkipDataset.__getitems__ = recording
+runs = json.loads(sys.argv[1])
+for n, args in enumerate(runs["runs"]):
+    for name, value in unpatched.items():  # the next main() patches LeRobot afresh
+        setattr(train_module, name, value)
+    print(f"=== run {n}", file=sys.stderr, flush=True)
+    main(args)
+    with open(runs["record"] + f".{n}", "w") as fh:
+        json.dump(fetched, fh)
+    fetched.clear()
+"""
+
+
+def _progress_by_step(log: str) -> dict[int, str]:
+    """LeRobot's periodic lines: step -> our ``fs_view:.. fs_seen:..`` fields."""
+    import re
+
+    found = re.findall(r"step:(\d+) .*?(fs_view:\S+ fs_seen:\S+)", log)
+    return {int(step): fields for step, fields in found}
+
+
+def test_resume_continues_the_schedule_and_the_log_of_an_uninterrupted_run(
+    lerobot_v30_real, lerobot_cache, tmp_path
+):
+    """Six steps in one go (checkpoints after steps 3 and 6), then LeRobot's ``--resume``
+    from the step-3 checkpoint: steps 4-6 fetch the same (index, ratio) batches, across an
+    epoch boundary (73 frames, batches of 16), and log the same view and seen share."""
+    out = tmp_path / "out"
+    common = [
+        f"--frameskip.cache={lerobot_cache.path}",
+        "--frameskip.warmup_steps=2",
+        "--frameskip.pruned_batches=2",
+        "--frameskip.full_batches=1",
+    ]
+    first = [
+        *common,
+        "--dataset.repo_id=demo/pick_place",
+        f"--dataset.root={lerobot_v30_real}",
+        "--dataset.episodes=[0]",
+        *POLICY,
+        "--batch_size=16",
+        "--steps=6",
+        "--save_freq=3",
+        "--log_freq=1",
+        f"--output_dir={out}",
+        "--wandb.enable=false",
+        "--num_workers=0",
+    ]
+    config = out / "checkpoints" / "000003" / "pretrained_model" / "train_config.json"
+    second = [*common, "--resume=true", f"--config_path={config}"]
+    record = tmp_path / "fetched"
+    spec = json.dumps({"runs": [first, second], "record": str(record)})
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
+    run = subprocess.run(
+        [sys.executable, "-c", TWO_RUNS, spec], capture_output=True, text=True, timeout=900, env=env
+    )
+    log = run.stderr + run.stdout
+    assert run.returncode == 0, log[-4000:]
+    whole = json.loads((tmp_path / "fetched.0").read_text())
+    resumed = json.loads((tmp_path / "fetched.1").read_text())
+    # accelerate's loader fetches one batch ahead: 6 trained + 1, then 3 trained + 1
+    assert len(whole) == 7 and len(resumed) == 4
+    assert resumed == whole[3:]  # same indices, same ratios
+    schedule = RatioSchedule(warmup_steps=2, pruned_batches=2, full_batches=1)
+    assert [{r for _, r in b} for b in whole] == [{schedule.ratio(s)} for s in range(7)]
+    assert [len(b) for b in whole] == [16, 16, 16, 16, 9, 16, 16]  # epoch 1 from step 6
+    first_log, second_log = log.split("=== run 1")
+    before, after = _progress_by_step(first_log), _progress_by_step(second_log)
+    assert sorted(before) == [1, 2, 3, 4, 5, 6] and sorted(after) == [4, 5, 6]
+    assert {s: before[s] for s in (4, 5, 6)} == after
+    assert before[2].startswith("fs_view:full") and before[3].startswith("fs_view:0.20")
+    assert before[5].startswith("fs_view:full")  # the view of the step just trained
+    assert "FrameSkip: pruned ratio 0.2:" in first_log and "2 warmup steps" in first_log
+    assert f"FrameSkip: cache {lerobot_cache.path}" in first_log

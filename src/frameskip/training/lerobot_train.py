@@ -5,7 +5,9 @@ names in its module before it runs: ``make_train_eval_datasets`` (the training d
 wrapped in :class:`FrameSkipDataset`) and ``EpisodeAwareSampler`` (LeRobot's sampler is
 wrapped so that each element carries its batch's ratio; the DataLoader's own batching of
 ``cfg.batch_size`` re-forms exactly those batches). LeRobot's resume (``--resume``) keeps
-working: its sampler state maps to the same batch count, hence the same ratios.
+working: its sampler state maps to the same batch count, hence the same ratios. What the
+run logs about FrameSkip (the start summary; the view and the share of distinct frames seen
+in LeRobot's periodic line and W&B) is :mod:`frameskip.training.lerobot_log`'s.
 
 Without ``--frameskip.cache`` the training dataset itself is scored: the one LeRobot
 builds from ``--dataset.repo_id`` / ``--dataset.root`` / ``--dataset.revision``, restricted
@@ -125,12 +127,14 @@ def install(
 
     # torch, imported here so that a missing extra is one line, not an import-time traceback
     from frameskip.training.dataset import FrameSkipDataset
+    from frameskip.training.lerobot_log import announcing, progress_for, tracker_class
     from frameskip.training.sampler import FrameSkipBatchSampler
 
     if cache is not None and not isinstance(cache, Cache):
         cache = Cache.load(Path(cache))
     make_datasets = train_module.make_train_eval_datasets
     settings: dict = {}
+    processes = int(os.environ.get("WORLD_SIZE", "1"))
 
     def make_train_eval_datasets(cfg):
         dataset, eval_dataset = make_datasets(cfg)
@@ -160,13 +164,16 @@ def install(
             self.inner = EpisodeAwareSampler(*args, **kwargs)
             self.batch_size = settings["batch_size"]
             # accelerate hands consecutive batches of this stream to different ranks.
-            processes = int(os.environ.get("WORLD_SIZE", "1"))
             self.batches = FrameSkipBatchSampler(
                 self.inner, self.batch_size, schedule, batches_per_step=processes
+            )
+            self.progress = settings["progress"] = progress_for(
+                settings["dataset"], schedule, processes
             )
 
         def __iter__(self) -> Iterator[tuple[int, float]]:
             for batch in self.batches:
+                self.progress.record(self.batches._batches - 1, batch)  # noqa: SLF001
                 yield from batch
 
         def __len__(self) -> int:
@@ -184,9 +191,15 @@ def install(
             per_epoch = math.ceil(len(self.inner) / self.batch_size)
             done = state["epoch"] * per_epoch + state["start_index"] // self.batch_size
             self.batches._batches = done  # noqa: SLF001 - the counter the ratios follow
+            self.progress.replay(self.inner, self.batch_size, done)
 
-    train_module.make_train_eval_datasets = make_train_eval_datasets
+    train_module.make_train_eval_datasets = announcing(
+        make_train_eval_datasets, settings, schedule, processes, _is_main_process
+    )
     train_module.EpisodeAwareSampler = FrameSkipEpisodeSampler
+    train_module.MetricsTracker = tracker_class(
+        train_module.MetricsTracker, lambda: settings.get("progress")
+    )
 
 
 def split_argv(argv: Sequence[str]) -> tuple[dict[str, str], list[str]]:
