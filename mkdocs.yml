@@ -44,6 +44,7 @@ nav:
       - Scoring a dataset: guide/scoring.md
       - Reports and inspection: guide/reports.md
       - Training with LeRobot: guide/training-lerobot.md
+      - Check it on your own data: guide/ab.md
       - tf.data and RLDS: guide/tfdata-rlds.md
       - The frame store: guide/store.md
       - The Meta-World harness: guide/harness.md
@@ -62,6 +63,7 @@ nav:
       - frameskip.framestore: reference/framestore.md
       - frameskip.report: reference/report.md
       - frameskip.stats: reference/stats.md
+      - frameskip.ab: reference/ab.md
       - frameskip.visual: reference/visual.md
 
 markdown_extensions:

@@ -15,6 +15,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from frameskip import __version__
+from frameskip.ab_cli import ab as ab_command
 from frameskip.cache import DEFAULT_RATIOS
 from frameskip.cliutils import GRIPPER_DIMS, INTS, RATIOS, FriendlyGroup, MissingExtraError
 from frameskip.config import PRESETS, FrameSkipConfig, preset
@@ -773,3 +774,6 @@ def _register_optional_commands() -> None:
 
 
 _register_optional_commands()
+
+
+main.add_command(ab_command)

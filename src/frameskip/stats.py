@@ -205,8 +205,8 @@ def crossed_bootstrap(diff: np.ndarray, reps: int = BOOTSTRAP, seed: int = 0) ->
 
 
 def paired_delta(
-    arm: Mapping[int, np.ndarray],
-    baseline: Mapping[int, np.ndarray],
+    arm: Mapping[int, np.ndarray | Sequence[float]],
+    baseline: Mapping[int, np.ndarray | Sequence[float]],
     reps: int = BOOTSTRAP,
     seed: int = 0,
 ) -> dict | None:

@@ -8,27 +8,14 @@ import textwrap
 
 import pytest
 
+from frameskip.testing.policies import SMALL_ACT_FLAGS
 from frameskip.training import RatioSchedule
 from frameskip.training.lerobot_train import parse_flags, split_argv
 
 pytest.importorskip("lerobot")
 pytest.importorskip("accelerate")
 
-POLICY = [
-    "--policy.type=act",
-    "--policy.device=cpu",
-    "--policy.push_to_hub=false",
-    "--policy.pretrained_backbone_weights=null",
-    "--policy.chunk_size=8",
-    "--policy.n_action_steps=8",
-    "--policy.dim_model=32",
-    "--policy.n_heads=2",
-    "--policy.dim_feedforward=64",
-    "--policy.n_encoder_layers=1",
-    "--policy.n_decoder_layers=1",
-    "--policy.n_vae_encoder_layers=1",
-    "--policy.latent_dim=4",
-]
+POLICY = list(SMALL_ACT_FLAGS)
 
 
 def test_split_argv():

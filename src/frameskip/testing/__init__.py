@@ -12,6 +12,8 @@ except the ``frameskip demo`` command.
   (same inode and size), as a foreign tool would.
 * :mod:`frameskip.testing.items` — ``assert_same_item``: two dataset items equal key for
   key and tensor for tensor.
+* :mod:`frameskip.testing.policies` — ``SMALL_ACT_FLAGS``: the lerobot-train flags of the
+  smallest ACT the tests train.
 * :mod:`frameskip.testing.rlds` — an RLDS dataset written by the real TFDS writer (import it
   from there: it needs the ``rlds`` extra).
 """

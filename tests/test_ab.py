@@ -1,0 +1,137 @@
+"""The A/B's plan (arms, run digests, commands), resumption rules and paired table."""
+
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from frameskip.ab import (
+    FULL_FRAME,
+    Arm,
+    Study,
+    default_held_out,
+    default_warmup,
+    digest,
+    eval_command,
+    plan_arms,
+    read_config,
+    study_table,
+    table_lines,
+    train_command,
+)
+
+
+def _study(tmp_path, **kw):
+    base = dict(
+        dataset="me/data",
+        root=None,
+        out=str(tmp_path),
+        arms=tuple(plan_arms(["avi"], [0.2])),
+        seeds=(0, 1),
+        steps=100,
+        warmup_steps=20,
+        pruned_batches=5,
+        full_batches=1,
+        save_freq=10,
+        train_args=("--policy.type=act",),
+        eval_args=(),
+        train_episodes=(0, 1, 2),
+        held_out=(3,),
+    )
+    return Study(**{**base, **kw})
+
+
+def test_plan_arms():
+    arms = plan_arms(["avi", "random"], [0.5, 0.2])
+    assert [a.name for a in arms] == [FULL_FRAME, "avi@0.2", "random@0.2", "avi@0.5", "random@0.5"]
+    assert [a.name for a in plan_arms(["avi"], [0.2], random=False)] == [FULL_FRAME, "avi@0.2"]
+    with pytest.raises(ValueError, match="unknown preset 'nope'"):
+        plan_arms(["nope"], [0.2])
+    with pytest.raises(ValueError, match=r"must be in \(0, 1\).*got 1.0"):
+        plan_arms(["avi"], [1.0])
+
+
+def test_runs_are_named_by_their_config_digest(tmp_path):
+    study = _study(tmp_path)
+    runs = study.runs()
+    assert len(runs) == 3 * 2 and len(set(runs)) == 6
+    again = _study(tmp_path).runs()
+    assert again == runs  # the same study finds the same runs
+    changed = _study(tmp_path, steps=200).runs()
+    assert not set(changed) & set(runs)
+    config = read_config(runs[0])
+    assert runs[0].name.endswith(digest(config)) and config["arm"] == FULL_FRAME
+    assert config["schedule"]["warmup_steps"] == 0  # full-frame: no warmup in its schedule
+    (runs[1] / "config.json").write_text(json.dumps({**config, "seed": 7}))
+    with pytest.raises(ValueError, match="does not match the run's digest"):
+        read_config(runs[1])
+
+
+def test_same_seed_and_flags_per_seed_only_the_view_differs(tmp_path):
+    study = _study(tmp_path)
+    runs = study.runs()
+    commands = {(c["arm"], c["seed"]): train_command(r, c) for r in runs for c in [read_config(r)]}
+    full, avi = commands[(FULL_FRAME, 1)], commands[("avi@0.2", 1)]
+    assert "--seed=1" in full and "--seed=1" in avi and "--dataset.episodes=[0,1,2]" in avi
+    differ = {a.split("=")[0] for a in set(full) ^ set(avi)}
+    assert differ == {
+        "--frameskip.preset",
+        "--frameskip.ratio",
+        "--frameskip.warmup_steps",
+        "--output_dir",
+        "--job_name",
+    }
+    run = runs[2]
+    checkpoint = run / "train" / "checkpoints" / "last" / "pretrained_model"
+    checkpoint.mkdir(parents=True)
+    (checkpoint / "train_config.json").write_text("{}")
+    resumed = train_command(run, read_config(run))
+    assert (
+        "--resume=true" in resumed
+        and f"--config_path={checkpoint / 'train_config.json'}" in resumed
+    )
+    assert "--frameskip.ratio=0.2" in resumed and not any("--seed" in a for a in resumed)
+    held = eval_command(run, read_config(run))
+    assert held[:3] == [sys.executable, "-m", "frameskip.training.lerobot_heldout"]
+    assert "--episodes=3" in held
+
+
+def test_env_evaluation_uses_lerobot_eval_with_one_seed(tmp_path):
+    study = _study(tmp_path, eval_args=("--env.type=metaworld", "--eval.n_episodes=10"))
+    run = study.runs()[0]
+    command = eval_command(run, read_config(run))
+    assert command[2] == "lerobot.scripts.lerobot_eval" and "--env.type=metaworld" in command
+    assert "--seed=1000" in command
+
+
+def test_defaults():
+    assert default_held_out(40) == [36, 37, 38, 39] and default_held_out(3) == [2]
+    with pytest.raises(ValueError, match="at least 2 episodes, the dataset has 1"):
+        default_held_out(1)
+    assert default_warmup(100) == 20 and default_warmup(100_000) == 5000
+
+
+def test_study_table_pairs_by_seed_against_full_frame_and_random():
+    rng = np.random.default_rng(0)
+    arms = plan_arms(["avi"], [0.2])
+    results = []
+    for seed in range(4):
+        base = rng.random(20)
+        for arm, shift in ((FULL_FRAME, 0.0), ("avi@0.2", -0.2), ("random@0.2", 0.0)):
+            results.append({"arm": arm, "seed": seed, "scores": {"loss": list(base + shift)}})
+    table = study_table(arms, results, reps=200)
+    rows = {r["arm"]: r for r in table["metrics"]["loss"]["rows"]}
+    assert "vs_full" not in rows[FULL_FRAME]
+    avi = rows["avi@0.2"]
+    assert avi["vs_full"]["mean"] == pytest.approx(-0.2)
+    assert avi["vs_full"]["reading"] == "positive"  # a lower loss is better
+    assert avi["vs_random"]["reading"] == "positive" and "vs_random" not in rows["random@0.2"]
+    assert rows["random@0.2"]["vs_full"]["reading"] == "no evidence"
+    text = "\n".join(table_lines(table, proxy=True))
+    assert "loss (lower is better)" in text and "proxy for task success" in text
+    assert "avi@0.2" in text and "MDE" in text
+
+
+def test_arm_name():
+    assert Arm("avi", 1.0).name == FULL_FRAME and Arm("avi+tpi", 0.25).name == "avi+tpi@0.25"

@@ -1,0 +1,123 @@
+"""`frameskip ab` end to end on the CPU: real LeRobot training (a small ACT) and held-out
+evaluation, two arms x two seeds, killed with SIGKILL midway and run again."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytest.importorskip("lerobot")
+pytest.importorskip("accelerate")
+
+from frameskip.ab_cli import _split_args  # noqa: E402
+from frameskip.testing.policies import SMALL_ACT_FLAGS  # noqa: E402
+
+SMALL_ACT = [
+    *SMALL_ACT_FLAGS,
+    "--batch_size=4",
+    "--num_workers=0",
+    "--log_freq=1",
+    "--wandb.enable=false",
+]
+
+
+def test_split_args_routes_flags():
+    train, evaluation = _split_args(
+        ["--policy.type=act", "--env.type=pusht", "--eval.n_episodes=5"]
+    )
+    assert train == ["--policy.type=act"] and evaluation == [
+        "--env.type=pusht",
+        "--eval.n_episodes=5",
+    ]
+    import click
+
+    with pytest.raises(click.UsageError, match="--seed is set per run"):
+        _split_args(["--seed=3"])
+    with pytest.raises(click.UsageError, match="need --env.type"):
+        _split_args(["--eval.n_episodes=5"])
+
+
+def _attempts(run):
+    path = run / "attempts.log"
+    lines = path.read_text().splitlines() if path.exists() else []
+    return [line.split(": ", 1)[0].split()[-1] for line in lines], lines
+
+
+def test_ab_end_to_end_held_out_killed_and_resumed(lerobot_v30_real, tmp_path):
+    out = tmp_path / "study"
+    command = [
+        sys.executable,
+        "-m",
+        "frameskip",
+        "ab",
+        f"--dataset={lerobot_v30_real}",
+        f"--out={out}",
+        "--preset=random",
+        "--ratios=0.3",
+        "--seeds=2",
+        "--steps=3",
+        "--warmup-steps=1",
+        "--pruned-batches=2",
+        "--save-freq=1",
+        "--heldout-frames=6",
+        *SMALL_ACT,
+    ]
+    env = {
+        **os.environ,
+        "HF_HUB_OFFLINE": "1",
+        "OMP_NUM_THREADS": "1",
+        "FRAMESKIP_CACHE_DIR": str(tmp_path / "caches"),
+    }
+    jobs = subprocess.run([*command, "--print-jobs"], capture_output=True, text=True, env=env)
+    assert jobs.returncode == 0, jobs.stderr
+    lines = jobs.stdout.splitlines()
+    assert len(lines) == 4 and all("-m frameskip.ab " in line for line in lines)
+    runs = sorted((out / "runs").iterdir())
+    assert len(runs) == 4
+
+    first = subprocess.Popen(
+        command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+        start_new_session=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 900
+    killed_in = None
+    while time.monotonic() < deadline and first.poll() is None:
+        finished = [r for r in runs if (r / "result.json").is_file()]
+        started = [r for r in runs if r not in finished and (r / "attempts.log").is_file()]
+        last = "train/checkpoints/last/pretrained_model/train_config.json"
+        if finished and started and (started[0] / last).is_file():
+            killed_in = started[0]
+            os.killpg(first.pid, signal.SIGKILL)  # the A/B and the run it is training
+            break
+        time.sleep(0.2)
+    first.wait(timeout=60)
+    assert killed_in is not None, "the A/B ended before it could be killed midway"
+    done_before = {r for r in runs if (r / "result.json").is_file()}
+    before = {r: _attempts(r)[0] for r in runs}
+
+    second = subprocess.run(command, capture_output=True, text=True, env=env, timeout=1800)
+    assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
+    assert f"{len(done_before)} of 4 runs finished before" in second.stdout
+    for run in done_before:  # reused, not repeated
+        assert _attempts(run)[0] == before[run]
+    kinds, log = _attempts(killed_in)
+    assert kinds[: len(before[killed_in])] == before[killed_in]
+    if "eval" not in before[killed_in]:  # killed while training: resumed from its checkpoint
+        assert kinds.count("train") == 2 and "--resume=true" in log[-2], log
+    assert all((r / "result.json").is_file() for r in runs)
+
+    text = second.stdout
+    assert "loss (lower is better)" in text and "random@0.3" in text
+    assert "proxy for task success" in text
+    table = json.loads((out / "table.json").read_text())
+    rows = {r["arm"]: r for r in table["metrics"]["loss"]["rows"]}
+    assert rows["full-frame"]["seeds"] == [0, 1] and rows["random@0.3"]["seeds"] == [0, 1]
+    assert rows["random@0.3"]["vs_full"]["n_seeds"] == 2
+    result = json.loads((runs[0] / "result.json").read_text())
+    assert len(result["scores"]["loss"]) == 1  # one held-out episode (the last of 8)
+    again = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600)
+    assert "4 of 4 runs finished before; running 0" in again.stdout
