@@ -45,6 +45,7 @@ nav:
       - Scoring a dataset: guide/scoring.md
       - Reports and inspection: guide/reports.md
       - Training with LeRobot: guide/training-lerobot.md
+      - Check it on your own data: guide/ab.md
       - tf.data and RLDS: guide/tfdata-rlds.md
       - The frame store: guide/store.md
       - Trimming and exporting: guide/trim-export.md
@@ -63,6 +64,8 @@ nav:
       - frameskip.training: reference/training.md
       - frameskip.framestore: reference/framestore.md
       - frameskip.report: reference/report.md
+      - frameskip.stats: reference/stats.md
+      - frameskip.ab: reference/ab.md
       - frameskip.visual: reference/visual.md
 
 # Code blocks wrap inside the column, wide tables fit or scroll, contents entries wrap.

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from frameskip.testing import SMALL_ACT
+from frameskip.testing.policies import SMALL_ACT_FLAGS
 from frameskip.trim import TRIM_FILE, plan_trim, temp_folders, write_trimmed
 
 HEAD, TAIL = 12, 20
@@ -185,11 +185,7 @@ def test_unpatched_lerobot_train_runs_on_a_trimmed_dataset(idle_dataset, tmp_pat
     args = [
         "--dataset.repo_id=frameskip/trimmed",
         f"--dataset.root={out}",
-        "--policy.type=act",
-        "--policy.device=cpu",
-        "--policy.push_to_hub=false",
-        "--policy.pretrained_backbone_weights=null",
-        *SMALL_ACT,
+        *SMALL_ACT_FLAGS,
         "--batch_size=4",
         "--steps=2",
         "--log_freq=1",
