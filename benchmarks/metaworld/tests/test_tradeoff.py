@@ -107,6 +107,8 @@ def test_matched_random_is_the_nearest_within_the_tolerance():
     assert arms["coverage@0.1"]["random_match"] == "random@0.1"
     assert arms[IDLE_TRIM]["random_match"] == "random@0.3"  # 0.27: 0.03 from 0.3, 0.07 from 0.2
     assert arms["full@0.2"]["random_match"] == "random@0.2"
+    assert arms["random@0.1"]["random_match"] is None  # random is not compared with random
+    assert arms["random@0.1"]["paired_random"] is None
     lonely = dict(arms["full@0.2"], achieved=0.6)
     assert matched_random(lonely, entry["arms"]) is None
 
@@ -146,6 +148,14 @@ def test_reading_refutes_a_flat_loss_and_asks_to_extend_open_comparisons():
     (entry,) = build_tradeoff(cfg, noisy, reps=200)
     extend = {(x["arm"], x["against"]) for x in entry["reading"]["extend"]}
     assert ("random@0.3", "full-frame") in extend
+
+
+def test_an_arm_without_runs_is_pending():
+    cfg = _cfg()
+    index = {k: v for k, v in _index(cfg, {}).items() if not k.startswith("coverage")}
+    (entry,) = build_tradeoff(cfg, index, reps=200)
+    assert entry["reading"]["arms"]["coverage@0.1"]["verdict"] == "pending"
+    assert not entry["reading"]["complete"]
 
 
 def test_markdown_and_plot(tmp_path):

@@ -129,7 +129,7 @@ def build_tradeoff(cfg: BenchConfig, index: dict[str, dict], reps: int = 2000) -
         base = next((a for a in arms if a["variant"] == FULL_FRAME), None)
         trim = next((a for a in arms if a["variant"] == IDLE_TRIM), None)
         for arm in arms:
-            rand = matched_random(arm, arms)
+            rand = None if arm["variant"] == RANDOM else matched_random(arm, arms)
             arm["random_match"] = rand["label"] if rand else None
             for key, other in (
                 ("paired", base),
@@ -173,7 +173,7 @@ def tradeoff_reading(entry: dict) -> dict:
       itself; a selection arm with no matched random cannot be positive);
     * *refuted* for an arm if full-frame has plateaued and the arm's upper t bound against
       full-frame is below :data:`REFUTE_BOUND` at the last two checkpoints;
-    * otherwise *inconclusive*;
+    * otherwise *inconclusive* (*pending* while the arm has no finished run);
     * ``extend``: comparisons (arm, baseline) at the final checkpoint whose 95% t-interval
       includes 0 and whose MDE exceeds :data:`MDE_TARGET`, to be run to :data:`EXTEND_SEEDS`.
     """
@@ -201,7 +201,10 @@ def tradeoff_reading(entry: dict) -> dict:
             and len(highs) == 2
             and all(h is not None and h < REFUTE_BOUND for h in highs)
         )
-        verdict = "positive" if positive else "refuted" if refuted else "inconclusive"
+        if not arm["n_seeds"] or not arm["n_seeds"][-1]:
+            verdict = "pending"  # no finished run yet
+        else:
+            verdict = "positive" if positive else "refuted" if refuted else "inconclusive"
         per_arm[arm["label"]] = {
             "verdict": verdict,
             "achieved": arm["achieved"],
@@ -349,7 +352,7 @@ def plot_tradeoff(panels: Sequence[tuple[str, dict]], path: str | Path) -> Path:
                 bottom.errorbar(
                     x[keep] * jitter,
                     dm,
-                    yerr=[dm - dl, dh - dm],
+                    yerr=np.vstack([dm - dl, dh - dm]),
                     marker="o",
                     capsize=3,
                     color=colour,
@@ -388,7 +391,7 @@ def tradeoff_analysis(cfg: BenchConfig, out: str | Path) -> dict | None:
     except FileNotFoundError:
         return None
     episodes, _ = with_command_edges(collection.episodes, out / DATA_DIR / "signals.npz")
-    arms: dict[str, dict] = {}
+    arms: list[dict] = []
     for variant, ratio in arm_cells(cfg):
         if variant == FULL_FRAME:
             continue
@@ -398,7 +401,7 @@ def tradeoff_analysis(cfg: BenchConfig, out: str | Path) -> dict | None:
         except Exception:  # noqa: BLE001 - a cache not built yet is left out
             continue
         label = arm_label(variant, ratio)
-        arms[label] = retention_analysis({label: cache}, episodes, ratio)[label]
+        arms.append({"label": label, **retention_analysis({label: cache}, episodes, ratio)[label]})
     return {"arms": arms, "near_static": near_static_share(collection, cfg.collect.tasks)}
 
 
@@ -442,7 +445,8 @@ def analysis_markdown(analysis: dict, title: str) -> list[str]:
         "| largest gap | top-10% share |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for label, v in analysis["arms"].items():
+    for v in analysis["arms"]:
+        label = v["label"]
         near = v["near_event"]
         segs = v.get("segment_share", {})
         kept = sum(
