@@ -84,9 +84,10 @@ def check_frameskip_line(line: str) -> None:
     command, path = resolve(line.split()[1:])
     params = {opt: p for p in command.params for opt in (*p.opts, *p.secondary_opts)}
     ctx = click.Context(command)
+    passes_through = bool(command.context_settings.get("ignore_unknown_options"))
     for name, value in _OPTION.findall(line):
-        if name == "--help":
-            continue
+        if name == "--help" or (passes_through and ("." in name or "_" in name)):
+            continue  # LeRobot's own options (--policy.path, --batch_size) are passed on
         assert name in params, f"`{' '.join(path)}` has no option {name}; it has " + ", ".join(
             sorted(o for o in params if o.startswith("--"))
         )
