@@ -277,7 +277,9 @@ def tradeoff_markdown(entries: Sequence[dict], title: str) -> list[str]:
             mean, lo, hi = arm["mean"][-1], arm["lo"][-1], arm["hi"][-1]
             half = None if lo is None else (hi - lo) / 2
             success = (
-                "—" if mean is None else f"{mean:.3f}" + ("" if half is None else f" ± {half:.3f}")
+                "—"
+                if mean is None or not np.isfinite(mean)
+                else f"{mean:.3f}" + ("" if half is None else f" ± {half:.3f}")
             )
             verdict = reading["arms"].get(arm["label"], {}).get("verdict", "baseline")
             vs_full = _final(arm, "paired")
