@@ -78,7 +78,7 @@ def _split_args(extra: list[str]) -> tuple[list[str], list[str]]:
     "--preset",
     "presets",
     multiple=True,
-    default=("avi",),
+    default=("full",),
     show_default=True,
     type=click.Choice(PRESETS),
     help="Preset arm(s); repeat the option for several.",
