@@ -21,6 +21,7 @@ from lerobot.datasets import video_utils  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
 
 from frameskip import Cache  # noqa: E402
+from frameskip.cache.format import POINTER  # noqa: E402
 from frameskip.framestore import (  # noqa: E402
     Codec,
     CodecError,
@@ -200,7 +201,8 @@ def test_jpeg_store_items_are_the_base_items_within_the_stated_tolerance(
         cache, 0.2, delta_indices=[-1, 0], codec="jpeg", chunk=3, out=tmp_path / "b"
     )
     name = f"cameras/{FRONT}.part-00000.bin"
-    assert (again.path / name).read_bytes() == (jpeg_store.path / name).read_bytes()
+    again_gen = FrameStore.load(again.path).generation_path
+    assert (again_gen / name).read_bytes() == (jpeg_store.generation_path / name).read_bytes()
 
 
 def test_encoded_build_streams_block_by_block(two_cameras, tmp_path, monkeypatch):
@@ -214,7 +216,7 @@ def test_encoded_build_streams_block_by_block(two_cameras, tmp_path, monkeypatch
     original = _Decoder.__call__
 
     def watching(self, episode, key, timestamps, **kwargs):
-        parts = list(tmp_path.glob(f".{out.name}.tmp-*/cameras/{FRONT}.part-00000.bin"))
+        parts = list(out.glob(f".gen-*.tmp-*/cameras/{FRONT}.part-00000.bin"))
         if key == FRONT and parts:
             written.append(parts[0].stat().st_size)
         return original(self, episode, key, timestamps, **kwargs)
@@ -249,45 +251,94 @@ def _writable_copy(source, target):
     return target
 
 
+def _generation(root):
+    """The generation folder a store's CURRENT names (read without loading the store)."""
+    return root / (root / POINTER).read_text().strip()
+
+
+def _rerecord(root, *names):
+    """Record the files ``names`` of a store's generation in its manifest as they are now
+    (a store damaged consistently with its manifest, to reach the checks behind it)."""
+    from frameskip.cache.format import file_checksum
+
+    gen = _generation(root)
+    manifest = json.loads((gen / "manifest.json").read_text())
+    for name in names:
+        manifest["files"][name] = {
+            "bytes": (gen / name).stat().st_size,
+            "xxh3_128": file_checksum(gen / name),
+        }
+    (gen / "manifest.json").write_text(json.dumps(manifest))
+
+
 def test_damaged_encoded_stores_are_refused_naming_the_file(jpeg_store, tmp_path):
     data = f"cameras/{FRONT}.part-00000.bin"
     offsets_name = f"cameras/{FRONT}.part-00000.offsets.npy"
     copy = _writable_copy(jpeg_store.path, tmp_path / "cut")
-    (copy / data).write_bytes((copy / data).read_bytes()[:-10])
+    gen = _generation(copy)
+    (gen / data).write_bytes((gen / data).read_bytes()[:-10])
+    with pytest.raises(StoreError, match=rf"{data}: \d+ bytes, the manifest records \d+"):
+        FrameStore.load(copy)
+    _rerecord(copy, data)  # the manifest agrees: the offsets still refuse it
     with pytest.raises(StoreError, match=f"offsets.npy: offsets span .* {data} holds"):
         FrameStore.load(copy)
     copy = _writable_copy(jpeg_store.path, tmp_path / "order")
-    offsets = np.load(copy / offsets_name)
+    gen = _generation(copy)
+    offsets = np.load(gen / offsets_name)
     offsets[3], offsets[4] = offsets[4], offsets[3]
-    np.save(copy / offsets_name, offsets)
+    np.save(gen / offsets_name, offsets)
+    with pytest.raises(StoreError, match=f"{offsets_name}: fails its checksum"):
+        FrameStore.load(copy)
+    _rerecord(copy, offsets_name)
     with pytest.raises(StoreError, match="offsets do not grow at frame 3"):
         FrameStore.load(copy)
     copy = _writable_copy(jpeg_store.path, tmp_path / "garbage")
-    raw = bytearray((copy / data).read_bytes())
+    gen = _generation(copy)
+    raw = bytearray((gen / data).read_bytes())
     begin, end = int(offsets[5]), int(offsets[6])
     raw[begin:end] = b"\x00" * (end - begin)  # frame 5 is no JPEG any more
-    (copy / data).write_bytes(bytes(raw))
-    damaged = FrameStore.load(copy)  # bounds hold; the frame itself is refused when read
-    with pytest.raises(StoreError, match=rf"{data}: frame 5 \(bytes {begin}-{end}\) does not"):
+    (gen / data).write_bytes(bytes(raw))
+    damaged = FrameStore.load(copy)  # the index holds; the frame itself is refused when read
+    assert np.array_equal(damaged.frames(FRONT, [4]), jpeg_store.frames(FRONT, [4]))
+    with pytest.raises(StoreError, match=rf"{data}: frame 5 \(episode \d+, timestep \d+, bytes "):
         damaged.frames(FRONT, [4, 5])
+    with pytest.raises(StoreError, match=rf"{data}: frame 5 .* fails its checksum"):
+        FrameStore.load(copy, verify="full")
+    sums = f"cameras/{FRONT}.xxh3.npy"
+    recorded = np.load(gen / sums)
+    recorded[5] = _digest(raw[begin:end])
+    np.save(gen / sums, recorded)
+    _rerecord(copy, sums, data)  # checksums that vouch for the zeros: the decoder refuses them
+    with pytest.raises(StoreError, match=rf"{data}: frame 5 \(bytes {begin}-{end}\) does not"):
+        FrameStore.load(copy).frames(FRONT, [4, 5])
     copy = _writable_copy(jpeg_store.path, tmp_path / "manifest")
-    manifest = json.loads((copy / "manifest.json").read_text())
+    gen = _generation(copy)
+    manifest = json.loads((gen / "manifest.json").read_text())
     for field, value, message in [
         ("parts", [0, 5], "parts is"),
         ("cameras", {"../x": [3, 48, 48]}, "not a plain file name"),
         ("cameras", {FRONT: [3, 48]}, "not \\[channels"),
         ("codec", {"name": "gif"}, "unknown frame codec"),
-        ("format", "frameskip-frames/1", "older version"),
+        ("format", "frameskip-frames/2", "another version"),
+        ("files", {**manifest["files"], "extra.npy": manifest["files"][data]}, "unexpected"),
+        ("build_id", "x", "build_id is 'x'"),
+        ("complete", False, "an unfinished build"),
     ]:
-        (copy / "manifest.json").write_text(json.dumps({**manifest, field: value}))
+        (gen / "manifest.json").write_text(json.dumps({**manifest, field: value}))
         with pytest.raises(StoreError, match=message):
             FrameStore.load(copy)
-    (copy / "manifest.json").write_text(json.dumps(manifest))
-    (copy / offsets_name).unlink()
+    (gen / "manifest.json").write_text(json.dumps(manifest))
+    (gen / offsets_name).unlink()
     with pytest.raises(StoreError, match="offsets.npy is missing"):
         FrameStore.load(copy)
     with pytest.raises(StoreError, match="holds jpeg-q90 frames, not a raw array"):
         jpeg_store.camera(FRONT)
+
+
+def _digest(data) -> int:
+    import xxhash
+
+    return xxhash.xxh3_64_intdigest(bytes(data))
 
 
 def test_needed_frames_are_retained_frames_and_their_offsets():
@@ -454,42 +505,41 @@ def test_mismatches_are_refused_naming_what_differs(two_cameras, store, tmp_path
 
 
 def test_damaged_stores_do_not_load(two_cameras, store, tmp_path):
-    import shutil
-
-    copy = tmp_path / "copy"
-    shutil.copytree(store.path, copy, copy_function=shutil.copyfile)  # writable files
-    array = copy / "cameras" / f"{FRONT}.npy"
+    copy = _writable_copy(store.path, tmp_path / "copy")
+    gen = _generation(copy)
+    array = gen / "cameras" / f"{FRONT}.npy"
     array.write_bytes(array.read_bytes()[:-100])
-    with pytest.raises(StoreError, match=FRONT):
+    with pytest.raises(StoreError, match=f"{FRONT}.npy: \\d+ bytes, the manifest records"):
         FrameStore.load(copy)
-    (copy / "manifest.json").write_text("{not json")
+    (gen / "manifest.json").write_text("{not json")
     with pytest.raises(StoreError, match="unreadable manifest"):
         FrameStore.load(copy)
     with pytest.raises(StoreError, match="not a frame store"):
         FrameStore.load(tmp_path)
+    (copy / POINTER).write_text("gen-../../etc\n")
+    with pytest.raises(StoreError, match="CURRENT: holds .* not gen-<32 hex>"):
+        FrameStore.load(copy)
 
 
 def test_store_files_are_read_only_and_a_rewrite_after_load_is_refused(
     two_cameras, store, tmp_path
 ):
-    import shutil
-
     root, cache = two_cameras
-    for file in (p for p in store.path.rglob("*") if p.is_file()):
+    for file in (p for p in store.generation_path.rglob("*") if p.is_file()):
         assert file.stat().st_mode & 0o7777 == 0o444, file
-    copy = tmp_path / "copy"
-    shutil.copytree(store.path, copy, copy_function=shutil.copyfile)  # writable files
+    copy = _writable_copy(store.path, tmp_path / "copy")
+    gen = _generation(copy)
     ds = FrameSkipDataset(open_base(root), cache, frames=copy)
     sent = pickle.dumps(ds)  # as a DataLoader hands it to a spawned worker
-    target = max((p for p in (copy / "cameras").iterdir()), key=lambda p: p.stat().st_size)
-    name = target.relative_to(copy).as_posix()
+    target = max((p for p in (gen / "cameras").iterdir()), key=lambda p: p.stat().st_size)
+    name = f"{gen.name}/{target.relative_to(gen).as_posix()}"
     time.sleep(0.05)  # past the file-system clock's tick, however coarse
     with open(target, "r+b") as fh:  # the same file and size, other bytes
         fh.seek(-64, os.SEEK_END)
         tail = fh.read()
         fh.seek(-64, os.SEEK_END)
         fh.write(bytes(b ^ 0xFF for b in tail))
-    with pytest.raises(StoreError, match=f"changed since it was loaded: {name}: it was modified"):
+    with pytest.raises(StoreError, match=f"changed since it was verified: {name}: it was modified"):
         ds[(0, 0.2)]  # before this process serves its first item
     reopened = pickle.loads(sent)  # unpickling never fails (a worker would die)...
     with pytest.raises(StoreError, match=f"the process that pickled it loaded it: {name}"):
@@ -529,13 +579,14 @@ def test_a_killed_build_leaves_nothing_that_loads(two_cameras, tmp_path):
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(timeout=60)
-    leftovers = [p.name for p in tmp_path.iterdir()]
-    assert any(name.startswith(".store.tmp-") for name in leftovers), leftovers
+    leftovers = [p.name for p in out.iterdir()]
+    assert any(name.startswith(".gen-") and ".tmp-" in name for name in leftovers), leftovers
     with pytest.raises(StoreError, match="not a frame store"):
         FrameStore.load(out)
     time.sleep(0.1)
     report = build_store(cache, 0.2, out=out)
     assert report.rebuilt and not any(".tmp-" in p.name for p in tmp_path.iterdir())
+    assert sorted(p.name for p in out.iterdir()) == [POINTER, FrameStore.load(out).generation]
 
 
 def test_materialize_and_info_commands(two_cameras, store, tmp_path):
@@ -550,7 +601,7 @@ def test_materialize_and_info_commands(two_cameras, store, tmp_path):
     assert run.exit_code == 0, run.output
     assert "built in" in run.output and "x the size of the videos" in run.output
     assert "% of the size of all " in run.output and " frames decoded (" in run.output
-    assert json.loads((out / "manifest.json").read_text())["cameras"] == {WRIST: [3, 48, 48]}
+    assert FrameStore.load(out).manifest["cameras"] == {WRIST: [3, 48, 48]}
     again = CliRunner().invoke(main, [*args, "--delta-indices=-1,0", "--out", str(out)])
     assert "up to date" in again.output
     refused = CliRunner().invoke(main, [*args, "--out", str(out)])
@@ -584,7 +635,7 @@ def test_materialize_takes_the_dataset_by_repo_id(two_cameras, tmp_path):
         run = CliRunner().invoke(main, [*args, "--dataset", repo_id, "--out", str(tmp_path / "s")])
         assert run.exit_code == 0, run.output
         assert "built in" in run.output
-        store = json.loads((tmp_path / "s" / "manifest.json").read_text())
+        store = FrameStore.load(tmp_path / "s").manifest
         assert store["dataset_root"] == str(lerobot_home() / repo_id)
         gone = CliRunner().invoke(main, [*args, "--dataset", "nobody/absent-here"])
         assert gone.exit_code == 1 and gone.output.count("\n") == 1, gone.output
@@ -659,9 +710,10 @@ def test_torchrun_build_shards_decoding_and_equals_one_process(
     for key in (FRONT, WRIST):
         assert np.array_equal(parts.frames(key, every), jpeg_store.frames(key, every)), key
         joined = b"".join(
-            (parts.path / f"cameras/{key}.part-{p:05d}.bin").read_bytes() for p in (0, 1)
+            (parts.generation_path / f"cameras/{key}.part-{p:05d}.bin").read_bytes() for p in (0, 1)
         )
-        assert joined == (jpeg_store.path / f"cameras/{key}.part-00000.bin").read_bytes()
+        one = jpeg_store.generation_path / f"cameras/{key}.part-00000.bin"
+        assert joined == one.read_bytes()
         merged, alone = parts.manifest["errors"][key], jpeg_store.manifest["errors"][key]
         assert merged["pixels"] == alone["pixels"] and merged["mae"] == pytest.approx(alone["mae"])
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
@@ -679,3 +731,453 @@ def test_full_frame_items_decoded_without_the_store_equal_the_base(two_cameras, 
     for i, item in zip(lacking, ds.__getitems__([(i, 1.0) for i in lacking])):
         assert_same_item(item, base[i])
         assert item[FRONT].dtype == (torch.uint8 if uint8 else torch.float32)
+
+
+# -- every frame vouched for ------------------------------------------------------------------
+
+
+def _store_of(two_cameras, codec, tmp_path, name):
+    """A writable copy of a fresh store of ``codec`` (cameras front and wrist, offsets 0)."""
+    root, cache = two_cameras
+    built = build_store(cache, 0.2, codec=codec, out=tmp_path / f"built-{name}")
+    return _writable_copy(built.path, tmp_path / name), FrameStore.load(built.path)
+
+
+def _frame_span(store, key, slot):
+    """(file relative to the generation, first byte, end byte) of one stored frame."""
+    if not store.codec.encoded:
+        frame = int(np.prod(store.manifest["cameras"][key]))
+        name = f"cameras/{key}.npy"
+        start = (store.generation_path / name).stat().st_size - store.positions.size * frame
+        return name, start + slot * frame, start + (slot + 1) * frame
+    name, offsets, _data = store._camera(key).parts[0]
+    return name, int(offsets[slot]), int(offsets[slot + 1])
+
+
+def _flip_inside(path, begin, end, codec):
+    """Flip one bit inside the frame bytes [begin, end) of ``path``: for JPEG in its
+    entropy-coded data (after the start of scan), where the image still decodes."""
+    raw = bytearray(path.read_bytes())
+    at = (begin + end) // 2
+    if codec == "jpeg":
+        scan = raw.index(b"\xff\xda", begin) + 2
+        at = scan + (end - scan) // 2
+    raw[at] ^= 0x10
+    path.write_bytes(bytes(raw))
+    return raw[begin:end]
+
+
+@pytest.mark.parametrize("codec", ["raw", "png", "jpeg"])
+def test_a_damaged_frame_is_refused_naming_the_file_and_frame(two_cameras, codec, tmp_path):
+    copy, clean = _store_of(two_cameras, codec, tmp_path, "flip")
+    gen, slot = _generation(copy), 7
+    name, begin, end = _frame_span(clean, FRONT, slot)
+    frame = _flip_inside(gen / name, begin, end, codec)
+    if codec == "jpeg":  # the damage decodes: only the checksum can tell
+        import imagecodecs
+
+        assert imagecodecs.jpeg8_decode(bytes(frame)).shape == (48, 48, 3)
+    damaged = FrameStore.load(copy)  # the index is intact
+    others = [s for s in range(clean.positions.size) if s != slot]
+    assert np.array_equal(damaged.frames(FRONT, others), clean.frames(FRONT, others))
+    assert np.array_equal(damaged.frames(WRIST, [slot]), clean.frames(WRIST, [slot]))
+    pattern = rf"{gen.name}/{name}: frame {slot} \(episode \d+, timestep \d+.*fails its checksum"
+    with pytest.raises(StoreError, match=pattern):
+        damaged.frames(FRONT, [slot - 1, slot])
+    with pytest.raises(StoreError, match=pattern):
+        FrameStore.load(copy, verify="full")
+    with pytest.raises(StoreError, match=pattern):
+        damaged.verify("full")
+
+
+def test_swapped_frames_cameras_and_files_of_another_store_are_refused(two_cameras, tmp_path):
+    root, cache = two_cameras
+    copy, clean = _store_of(two_cameras, "raw", tmp_path, "swap")
+    gen = _generation(copy)
+    array = np.load(gen / f"cameras/{FRONT}.npy")
+    array[[3, 4]] = array[[4, 3]]  # two frames swapped, the file's size unchanged
+    np.save(gen / f"cameras/{FRONT}.npy", array)
+    with pytest.raises(StoreError, match=f"{FRONT}.npy: frame 3 "):
+        FrameStore.load(copy).frames(FRONT, [3, 4])
+    copy, clean = _store_of(two_cameras, "raw", tmp_path, "cameras")
+    gen = _generation(copy)
+    front, wrist = gen / f"cameras/{FRONT}.npy", gen / f"cameras/{WRIST}.npy"
+    front_bytes = front.read_bytes()
+    front.write_bytes(wrist.read_bytes())  # same shape: only the frames' checksums differ
+    wrist.write_bytes(front_bytes)
+    with pytest.raises(StoreError, match=f"{FRONT}.npy: frame 0 "):
+        FrameStore.load(copy).frames(FRONT, [0])
+    # The camera files of a q80 store in place of a q90 one: refused when it loads.
+    q90, _ = _store_of(two_cameras, "jpeg", tmp_path, "q90")
+    q80 = build_store(cache, 0.2, codec="jpeg", quality=80, out=tmp_path / "q80")
+    source = FrameStore.load(q80.path).generation_path / "cameras"
+    target = _generation(q90) / "cameras"
+    for file in source.iterdir():
+        (target / file.name).write_bytes(file.read_bytes())
+    refused = r"\.(bin: \d+ bytes, the manifest|npy: fails its checksum)"
+    with pytest.raises(StoreError, match=refused):
+        FrameStore.load(q90)
+    import shutil
+
+    for file in source.iterdir():  # a whole q80 generation under the q90 store's name
+        shutil.copyfile(file, target / file.name)
+    shutil.copyfile(source.parent / "manifest.json", target.parent / "manifest.json")
+    swapped = FrameStore.load(q90)
+    assert swapped.codec == Codec("jpeg", 80)  # a whole store: its manifest says what it is
+    with pytest.raises(StoreMismatchError, match="codec.quality: store 80, now 90"):
+        build_store(cache, 0.2, codec="jpeg", out=q90)  # materialize does not keep it
+
+
+def test_a_store_for_another_cache_build_or_ratio_is_refused(two_cameras, tmp_path):
+    root, cache = two_cameras
+    own = Cache.build(root, ratios=[0.2, 0.5], out=tmp_path / "cache")
+    built = build_store(own, 0.2, cameras=[FRONT], out=tmp_path / "store")
+    assert built.rebuilt and not build_store(own, 0.2, cameras=[FRONT], out=built.path).rebuilt
+    with pytest.raises(StoreMismatchError, match="ratio: store 0.2, now 0.5"):
+        build_store(own, 0.5, cameras=[FRONT], out=built.path)
+    again = Cache.build(root, ratios=[0.2, 0.5], out=own.path, force=True)  # same settings
+    assert again.build_id != own.build_id and again.config_hash == own.config_hash
+    with pytest.raises(StoreMismatchError, match="cache.build_id: store "):
+        FrameSkipDataset(open_base(root), again, frames=built.path)
+    with pytest.raises(StoreMismatchError, match="cache.build_id: store .*--force"):
+        build_store(again, 0.2, cameras=[FRONT], out=built.path)
+    assert build_store(again, 0.2, cameras=[FRONT], out=built.path, force=True).rebuilt
+    FrameSkipDataset(open_base(root), again, frames=built.path)
+
+
+def test_a_damaged_or_older_store_is_rebuilt_not_kept(two_cameras, store, tmp_path, caplog):
+    root, cache = two_cameras
+    copy = _writable_copy(store.path, tmp_path / "damaged")
+    name, begin, end = _frame_span(store, FRONT, 2)
+    _flip_inside(_generation(copy) / name, begin, end, "raw")
+    with caplog.at_level("WARNING", logger="frameskip.framestore.build"):
+        report = build_store(cache, 0.2, delta_indices=[-1, 0], out=copy)
+    assert report.rebuilt and "frame 2 (episode" in caplog.text
+    FrameStore.load(copy, verify="full")
+    older = tmp_path / "older"  # the single-folder layout of frameskip-frames/2
+    (older / "cameras").mkdir(parents=True)
+    (older / "manifest.json").write_text(json.dumps({"format": "frameskip-frames/2"}))
+    (older / "cameras" / f"{FRONT}.npy").write_bytes(b"old")
+    with pytest.raises(StoreError, match="frameskip-frames/2, written by an older version"):
+        FrameStore.load(older)
+    assert build_store(cache, 0.2, cameras=[FRONT], out=older).rebuilt
+    assert sorted(p.name for p in older.iterdir()) == [POINTER, FrameStore.load(older).generation]
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    with pytest.raises(StoreError, match="is not a FrameSkip frame store .*notes.txt"):
+        build_store(cache, 0.2, cameras=[FRONT], out=foreign, force=True)
+    assert (foreign / "notes.txt").read_text() == "mine"
+
+
+def test_identity_checks_accept_a_permission_change_and_refuse_a_hidden_rewrite(
+    two_cameras, tmp_path
+):
+    copy, clean = _store_of(two_cameras, "raw", tmp_path, "identity")
+    store = FrameStore.load(copy)
+    file = _generation(copy) / f"cameras/{FRONT}.xxh3.npy"
+    time.sleep(0.05)
+    file.chmod(0o400)  # the change time moves, the bytes do not: their checksum says so
+    store.check_unchanged()
+    before = file.stat()
+    sums = np.load(file)
+    sums[0] ^= np.uint64(1)
+    np.save(file, sums)
+    os.utime(file, ns=(before.st_atime_ns, before.st_mtime_ns))  # the modification time set back
+    with pytest.raises(StoreError, match=r"its status changed .*xxh3-128 is now"):
+        store.check_unchanged()
+
+
+SERVE = textwrap.dedent(
+    """
+    import sys, torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from frameskip import Cache
+    from frameskip.framestore import StoreError
+    from frameskip.training import FrameSkipDataset
+
+    def main():
+        root, cache, store, context, slot_item = sys.argv[1:6]
+        ds = FrameSkipDataset(LeRobotDataset("demo/cams", root=root), cache, frames=store)
+        batches = [[(i, 0.2) for i in range(b, b + 4)] for b in range(0, 16, 4)]
+        batches.append([(int(slot_item), 0.2)])
+        loader = torch.utils.data.DataLoader(
+            ds, batch_sampler=batches, num_workers=2, multiprocessing_context=context
+        )
+        try:
+            for _ in loader:
+                pass
+        except StoreError as err:
+            line = str(err).strip().splitlines()[-1]
+            print("refused:", line.split("StoreError: ", 1)[-1])
+            return
+        print("served")
+
+    if __name__ == "__main__":
+        main()
+    """
+)
+
+
+@pytest.mark.parametrize(
+    "codec,context",
+    [("raw", "fork"), ("png", "fork"), ("jpeg", "fork"), ("raw", "spawn"), ("jpeg", "spawn")],
+)
+def test_dataloader_workers_refuse_a_damaged_frame(two_cameras, codec, context, tmp_path):
+    """A damaged frame reaches no batch: the worker that reads it refuses it, and the
+    DataLoader re-raises the refusal, naming the file and frame, in the main process."""
+    root, cache = two_cameras
+    copy, clean = _store_of(two_cameras, codec, tmp_path, "served")
+    base = open_base(root)
+    ds = FrameSkipDataset(base, cache, frames=clean)
+    item = 40
+    target = ds.remap_index(item, 0.2)
+    row = int(np.searchsorted(cache.global_from, target, side="right")) - 1
+    episode, step = int(cache.episodes[row]), target - int(cache.global_from[row])
+    slot = int(clean.slots(episode, [step], [float(base[target]["timestamp"])])[0])
+    name, begin, end = _frame_span(clean, FRONT, slot)
+    _flip_inside(_generation(copy) / name, begin, end, codec)
+    script = tmp_path / "serve.py"
+    script.write_text(SERVE)
+    args = [str(root), str(cache.path), str(copy), context, str(item)]
+    run = subprocess.run(
+        [sys.executable, str(script), *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    where = _generation(copy) / name
+    expected = f"refused: {where}: frame {slot} (episode {episode}, timestep {step}"
+    assert run.stdout.startswith(expected), run.stdout + run.stderr[-2000:]
+    assert "fails its checksum" in run.stdout
+
+
+def test_a_frame_rewritten_while_persistent_workers_serve_is_refused(two_cameras, tmp_path):
+    """Workers check the files' identities once, before their first item; a frame
+    rewritten in place later is refused by its checksum at the first item that reads it."""
+    root, cache = two_cameras
+    copy, clean = _store_of(two_cameras, "raw", tmp_path, "persistent")
+    ds = FrameSkipDataset(open_base(root), cache, frames=copy)
+    batches = [[(i, 0.2) for i in range(b, b + 8)] for b in range(0, 32, 8)]
+    loader = torch.utils.data.DataLoader(
+        ds, batch_sampler=batches, num_workers=2, persistent_workers=True
+    )
+    assert sum(len(b["index"]) for b in loader) == 32  # the first epoch, undamaged
+    name, begin, end = _frame_span(clean, FRONT, 0)
+    with open(_generation(copy) / name, "r+b") as fh:  # in place: the same inode and size
+        fh.seek(begin)
+        fh.write(bytes(end - begin))
+    with pytest.raises(StoreError, match=rf"{name}: frame 0 \(episode \d+, timestep \d+\)"):
+        for _ in loader:
+            pass
+
+
+# -- one build at a time, and never half of one -------------------------------------------------
+
+REBUILDS = textwrap.dedent(
+    """
+    import sys
+    from frameskip import Cache
+    from frameskip.framestore import build_store
+
+    cache_path, out, rebuilds, camera = sys.argv[1:5]
+    cache = Cache.load(cache_path)
+    for i in range(int(rebuilds)):
+        quality = (90, 80)[i % 2]
+        build_store(cache, 0.2, cameras=[camera], codec="jpeg", quality=quality, out=out,
+                    force=True)
+        print("built", quality, flush=True)
+    """
+)
+
+
+def test_loads_beside_alternating_force_rebuilds_never_pair_two_builds(two_cameras, tmp_path):
+    root, cache = two_cameras
+    reference = {}
+    for quality in (90, 80):
+        path = build_store(
+            cache, 0.2, cameras=[FRONT], codec="jpeg", quality=quality, out=tmp_path / f"q{quality}"
+        ).path
+        built = FrameStore.load(path)
+        reference[quality] = built.frames(FRONT, np.arange(built.positions.size))
+    assert not np.array_equal(reference[90], reference[80])
+    out = tmp_path / "store"
+    build_store(cache, 0.2, cameras=[FRONT], codec="jpeg", quality=80, out=out)
+    rebuilds = 8
+    proc = subprocess.Popen(
+        [sys.executable, "-c", REBUILDS, str(cache.path), str(out), str(rebuilds), FRONT],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    loads, mixed, seen = 0, 0, set()
+    try:
+        while proc.poll() is None:
+            store = FrameStore.load(out)
+            frames = store.frames(FRONT, np.arange(store.positions.size))
+            quality = store.codec.quality
+            mixed += not np.array_equal(frames, reference[quality])
+            loads += 1
+            seen.add((store.build_id, quality))
+    finally:
+        output, errors = proc.communicate(timeout=300)
+    assert proc.returncode == 0, errors[-3000:]
+    assert output.split().count("built") == rebuilds
+    assert mixed == 0 and loads > rebuilds and len(seen) > 2, (loads, seen)
+    assert sorted(p.name for p in out.iterdir()) == [POINTER, FrameStore.load(out).generation]
+
+
+KILLED_AT = textwrap.dedent(
+    """
+    import sys, time
+    import frameskip.cache.build as generations
+    from frameskip import Cache
+    from frameskip.framestore import build_store
+    from frameskip.framestore.decode import _Decoder
+
+    point, codec, cache_path, out, camera = sys.argv[1:6]
+
+    def pause(call, before=True):
+        def paused(*args, **kwargs):
+            if before:
+                print(point, flush=True)
+                time.sleep(120)
+            result = call(*args, **kwargs)
+            print(point, flush=True)
+            time.sleep(120)
+            return result
+        return paused
+
+    if point == "decoding":  # a frame decoded, more to come
+        _Decoder.__call__ = pause(_Decoder.__call__, before=False)
+    elif point == "sealed":  # the manifest written, the generation not yet renamed
+        generations.make_read_only = pause(generations.make_read_only)
+    elif point == "renamed":  # the generation in place, CURRENT not yet replaced
+        generations.write_text_atomic = pause(generations.write_text_atomic)
+    elif point == "switched":  # CURRENT replaced, the old generation not yet removed
+        generations.write_text_atomic = pause(generations.write_text_atomic, before=False)
+    build_store(Cache.load(cache_path), 0.2, cameras=[camera], codec=codec, out=out, force=True)
+    """
+)
+
+
+@pytest.mark.parametrize(
+    "point,codec",
+    [
+        ("decoding", "raw"),
+        ("decoding", "png"),
+        ("decoding", "jpeg"),
+        ("sealed", "jpeg"),
+        ("renamed", "raw"),
+        ("switched", "png"),
+    ],
+)
+def test_a_build_killed_at_any_point_leaves_nothing_that_loads(two_cameras, point, codec, tmp_path):
+    """kill -9 at each step of a build: the store loads as it was before (or as the whole
+    new build, once CURRENT moved), or not at all for a first build; the next build keeps
+    the store that loads and removes every temporary and orphaned generation."""
+    root, cache = two_cameras
+    out = tmp_path / "store"
+    before = None
+    if point != "decoding":  # a store is there: the build replaces it (--force)
+        before = build_store(cache, 0.2, cameras=[FRONT], codec=codec, out=out)
+        before = FrameStore.load(out).build_id
+    proc = subprocess.Popen(
+        [sys.executable, "-c", KILLED_AT, point, codec, str(cache.path), str(out), FRONT],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    try:
+        assert proc.stdout.readline().strip() == point, proc.stderr.read()[-3000:]
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.communicate(timeout=60)
+    if before is None:
+        assert any(".tmp-" in p.name for p in out.iterdir())
+        with pytest.raises(StoreError, match="not a frame store"):
+            FrameStore.load(out)
+    else:
+        loaded = FrameStore.load(out, verify="full")
+        assert (loaded.build_id == before) == (point != "switched")
+        assert len([p for p in out.iterdir() if p.name != POINTER]) == 2  # debris left
+    report = build_store(cache, 0.2, cameras=[FRONT], codec=codec, out=out)
+    assert report.rebuilt == (before is None)
+    assert sorted(p.name for p in out.iterdir()) == [POINTER, FrameStore.load(out).generation]
+    assert not any(".tmp-" in p.name for p in tmp_path.iterdir())
+
+
+RACE = textwrap.dedent(
+    """
+    import sys
+    from frameskip import Cache
+    from frameskip.framestore import build_store
+
+    cache_path, out, camera = sys.argv[1:4]
+    print(build_store(Cache.load(cache_path), 0.2, cameras=[camera], out=out).rebuilt)
+    """
+)
+
+
+def test_two_concurrent_builds_make_one_store(two_cameras, tmp_path):
+    root, cache = two_cameras
+    out = tmp_path / "store"
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", RACE, str(cache.path), str(out), FRONT],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "OMP_NUM_THREADS": "1"},
+        )
+        for _ in range(2)
+    ]
+    results = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [e[-2000:] for _o, e in results]
+    assert sorted(o.strip() for o, _e in results) == ["False", "True"]  # one built, one kept
+    assert sorted(p.name for p in out.iterdir()) == [POINTER, FrameStore.load(out).generation]
+    assert not any(".tmp-" in p.name for p in tmp_path.iterdir())
+
+
+FULL_DISK = textwrap.dedent(
+    """
+    import resource, signal, sys
+    from frameskip import Cache
+    from frameskip.framestore import build_store, open_lerobot
+
+    cache = Cache.load(sys.argv[1])
+    dataset = open_lerobot(cache)
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails instead
+    resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
+    try:
+        build_store(cache, 0.2, dataset=dataset, codec="jpeg", out=sys.argv[2])
+    except OSError as err:
+        print("failed", err.errno, flush=True)
+        sys.exit(3)
+    """
+)
+
+
+def test_a_write_error_mid_build_leaves_nothing_behind(two_cameras, tmp_path):
+    """A file that cannot grow (as on a full disk) fails the build; neither the store
+    folder it created nor a temporary is left, and the next build succeeds."""
+    import errno
+
+    root, cache = two_cameras
+    out = tmp_path / "store"
+    run = subprocess.run(
+        [sys.executable, "-c", FULL_DISK, str(cache.path), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    assert run.returncode == 3 and run.stdout.split() == ["failed", str(errno.EFBIG)], run.stderr
+    assert not out.exists() and not any(".tmp-" in p.name for p in tmp_path.iterdir())
+    with pytest.raises(StoreError, match="not a frame store"):
+        FrameStore.load(out)
+    assert build_store(cache, 0.2, codec="jpeg", out=out).rebuilt

@@ -14,10 +14,13 @@ DataLoader worker and after the path was unlinked or replaced.
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 import weakref
 from dataclasses import dataclass
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -99,6 +102,19 @@ def _when(ns: int) -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(seconds)) + f".{rest:09d}Z"
 
 
+def fd_checksum(fd: int, chunk: int = 1 << 20) -> str:
+    """xxh3-128 hex digest of the bytes of the open file ``fd`` (read from offset 0 with
+    ``pread``: the descriptor's position is left alone; about 7 GB/s on one core)."""
+    import xxhash
+
+    h = xxhash.xxh3_128()
+    offset = 0
+    while block := os.pread(fd, chunk, offset):
+        h.update(block)
+        offset += len(block)
+    return h.hexdigest()
+
+
 class OpenFiles:
     """Descriptors of verified files by name, each with its identity at verification.
 
@@ -141,6 +157,36 @@ class OpenFiles:
         """Record ``identity`` for ``name`` (its content was found unchanged)."""
         self._identities[name] = identity
 
+    def unexplained(
+        self, name: str, recorded: FileIdentity, now: FileIdentity, expected: str, label: str
+    ) -> str | None:
+        """Why ``name``, verified as ``recorded`` and found as ``now``, may not hold the
+        verified bytes, in words; None when it does. A link added or removed is accepted;
+        another inode, size or modification time is refused; a change of the status-change
+        time alone (permissions changed, or a rewrite with its modification time set back)
+        is accepted when the file's xxh3-128 is still ``expected`` (logged under ``label``)."""
+        if recorded.status_only(now):
+            return None
+        what = "; ".join(recorded.differences(now))
+        if recorded.content_may_differ(now):
+            return what
+        digest = fd_checksum(self.fd(name))
+        if digest != expected:
+            return f"{what}, and its xxh3-128 is now {digest}, the manifest records {expected}"
+        logger.info("%s: %s; its checksum still matches", label, what)
+        return None
+
+    def settle(self) -> list[tuple[str, str]]:
+        """Accept the changes that are a link added or removed (:meth:`FileIdentity.status_only`);
+        ``(name, what changed)`` for every other changed file (empty: none changed)."""
+        out = []
+        for name, recorded, now in self.changed():
+            if recorded.status_only(now):
+                self.accept(name, now)
+            else:
+                out.append((name, "; ".join(recorded.differences(now))))
+        return out
+
     def __reduce__(self):
         raise TypeError("OpenFiles holds descriptors and is not picklable")
 
@@ -154,4 +200,4 @@ def _close_all(fds: dict[str, int]) -> None:
     fds.clear()
 
 
-__all__ = ["FileIdentity", "OpenFiles"]
+__all__ = ["FileIdentity", "OpenFiles", "fd_checksum"]

@@ -438,17 +438,22 @@ def _add_ratios_locked(cache: Cache, ratios: Sequence[float]) -> Cache:
 # -- writing a generation -------------------------------------------------------------------------
 
 
-def write_generation(root: Path, fill: Callable[[Path], tuple[dict, dict]]) -> str:
+def write_generation(
+    root: Path,
+    fill: Callable[[Path], tuple[dict, dict]],
+    prepare: Callable[[Path], None] | None = None,
+) -> str:
     """Write a new generation of ``root``, point ``CURRENT`` at it, remove the others.
 
     ``fill(tmp)`` writes the arrays into the empty temporary folder ``tmp`` and returns the
     manifest (without ``files``) and the ``files`` entries (:func:`describe_file`). The
     manifest is written last, then every file is made read-only (0o444: a generation is
     never written again); nothing is visible to readers before the pointer moves. Call
-    under the lock. Returns the generation's name.
+    under the lock. ``prepare(root)`` creates ``root`` or checks what it holds (default:
+    a cache's). Returns the generation's name.
     """
     created = not root.exists()
-    _prepare_root(root)
+    (prepare or prepare_root)(root)
     build_id = uuid.uuid4().hex
     name = f"gen-{build_id}"
     try:
@@ -493,39 +498,44 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         shutil.copy2(src, dst)
 
 
-def _prepare_root(root: Path) -> None:
-    """Create ``root``, or check it holds a cache (an older-format one is cleared)."""
+def prepare_root(
+    root: Path,
+    old_format: str = "frameskip-cache/",
+    error: type[ValueError] = CacheError,
+    what: str = "FrameSkip cache",
+) -> None:
+    """Create ``root``, or check that it holds nothing but generations (and ``CURRENT``):
+    the files of an older layout (a ``manifest.json`` whose format starts with
+    ``old_format``) are cleared; anything else is refused (``error`` naming ``what``)."""
     if not root.exists():
         root.mkdir(parents=True)
         return
     if not root.is_dir():
-        raise CacheError(f"{root} exists and is not a directory; choose another --out")
+        raise error(f"{root} exists and is not a directory; choose another --out")
     entries = [p for p in root.iterdir() if not p.name.startswith(".")]
     ours = {POINTER} | {p.name for p in entries if GENERATION_RE.match(p.name)}
     foreign = [p for p in entries if p.name not in ours]
     if not foreign:
         return
-    if _is_old_format(root):
+    if _is_old_format(root, old_format):
         for p in foreign:
             if p.is_dir() and not p.is_symlink():
                 shutil.rmtree(p)
             else:
                 p.unlink()
         return
-    raise CacheError(
-        f"{root} exists and is not a FrameSkip cache (it holds "
+    raise error(
+        f"{root} exists and is not a {what} (it holds "
         f"{sorted(p.name for p in foreign)[:5]}); choose another --out"
     )
 
 
-def _is_old_format(root: Path) -> bool:
+def _is_old_format(root: Path, prefix: str) -> bool:
     try:
         manifest = json.loads((root / MANIFEST).read_text())
     except (OSError, ValueError):
         return False
-    return isinstance(manifest, dict) and str(manifest.get("format", "")).startswith(
-        "frameskip-cache/"
-    )
+    return isinstance(manifest, dict) and str(manifest.get("format", "")).startswith(prefix)
 
 
 def _remove_other_generations(root: Path, keep: str) -> None:
@@ -652,9 +662,11 @@ __all__ = [
     "default_cache_dir",
     "default_cache_path",
     "find_matching",
+    "prepare_root",
     "remove_debris",
     "vac_key",
     "vac_manifest",
     "vac_settings",
     "write_from_scores",
+    "write_generation",
 ]

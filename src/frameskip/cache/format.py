@@ -33,18 +33,20 @@ import math
 import os
 import re
 import stat
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
+from frameskip.fileid import fd_checksum
 from frameskip.scoring import SCORE_FIELDS
 
 CACHE_FORMAT = "frameskip-cache/2"
 POINTER = "CURRENT"
 MANIFEST = "manifest.json"
 GENERATION_RE = re.compile(r"^gen-[0-9a-f]{32}$")
+T = TypeVar("T")
 RATIO_TOLERANCE = 1e-6
 """Ratios closer than this are the same ratio (a float32 round trip moves 0.2 by 3e-9)."""
 
@@ -106,19 +108,6 @@ def file_checksum(path: Path, chunk: int = 1 << 20) -> str:
         return fd_checksum(fh.fileno(), chunk)
 
 
-def fd_checksum(fd: int, chunk: int = 1 << 20) -> str:
-    """xxh3-128 hex digest of the bytes of the open file ``fd`` (read from offset 0 with
-    ``pread``: the descriptor's position is left alone)."""
-    import xxhash
-
-    h = xxhash.xxh3_128()
-    offset = 0
-    while block := os.pread(fd, chunk, offset):
-        h.update(block)
-        offset += len(block)
-    return h.hexdigest()
-
-
 def describe_file(path: Path, dtype: np.dtype, shape: tuple[int, ...]) -> dict[str, Any]:
     """The manifest entry of one written array: size in bytes, dtype, shape, checksum."""
     return {
@@ -175,13 +164,49 @@ def read_pointer(root: Path) -> str:
         raise CacheError(f"{root} is not a complete FrameSkip cache: {POINTER} is missing")
     with open_no_follow(file) as fh:
         raw = fh.read(256)
+    name = parse_pointer(raw)
+    if name is None:
+        raise CacheError(f"cache {root} is corrupt: {POINTER} holds {raw[:80]!r}, not gen-<32 hex>")
+    return name
+
+
+def parse_pointer(raw: bytes) -> str | None:
+    """The generation a pointer file's bytes name (``gen-<32 hex>``, surrounding whitespace
+    allowed), or None when they name none."""
     try:
         name = raw.decode("ascii").strip()
     except UnicodeDecodeError:
-        name = ""
-    if not GENERATION_RE.match(name):
-        raise CacheError(f"cache {root} is corrupt: {POINTER} holds {raw[:80]!r}, not gen-<32 hex>")
-    return name
+        return None
+    return name if GENERATION_RE.match(name) else None
+
+
+def follow_pointer(
+    root: Path,
+    open_one: Callable[[str], T],
+    read: Callable[[Path], str] = read_pointer,
+    error: type[ValueError] = CacheError,
+    attempts: int = 8,
+) -> T:
+    """``open_one(generation)`` for the generation ``read(root)`` names, following a
+    concurrent switch: a generation that vanishes while it is opened (FileNotFoundError or
+    ``error``) was replaced, so the pointer is read again, up to ``attempts`` times. The
+    error of a generation that is still the current one is raised as it is (``error``)."""
+    last_error: Exception | None = None
+    for _ in range(attempts):
+        generation = read(root)
+        try:
+            return open_one(generation)
+        except (FileNotFoundError, error) as err:
+            last_error = err
+            try:
+                moved = read(root) != generation
+            except error:
+                moved = False
+            if not moved and (root / generation).is_dir():
+                break  # a real defect of this generation, not a switch
+    if isinstance(last_error, error):
+        raise last_error
+    raise error(f"{root} is incomplete: {last_error}")
 
 
 # -- the manifest schema --------------------------------------------------------------------------
@@ -396,7 +421,10 @@ __all__ = [
     "CacheMismatchError",
     "array_dtype",
     "array_names",
+    "fd_checksum",
+    "follow_pointer",
     "match_ratio",
+    "parse_pointer",
     "ratio_key",
     "read_manifest",
     "read_pointer",

@@ -14,7 +14,6 @@ path and refuses them unless they are the same files, unchanged.
 
 from __future__ import annotations
 
-import logging
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -33,11 +32,11 @@ from frameskip.cache.format import (
     array_names,
     check_real_dir,
     fd_checksum,
+    follow_pointer,
     match_ratio,
     open_no_follow,
     ratio_key,
     read_manifest,
-    read_pointer,
 )
 from frameskip.config import FrameSkipConfig, resolve_config
 from frameskip.fileid import FileIdentity, OpenFiles
@@ -47,8 +46,6 @@ from frameskip.segments import Segments
 from frameskip.selection import SELECTIONS, has_forced_set
 from frameskip.sources.base import diff_fingerprint_details, fingerprint_from_details
 from frameskip.validation import check_ratio
-
-logger = logging.getLogger(__name__)
 
 VERIFY_LEVELS = ("full", "structure", "headers")
 """What :meth:`Cache.load` checks.
@@ -205,25 +202,17 @@ class Cache:
 
     def _judge(self, name: str, recorded: FileIdentity, now: FileIdentity, since: str) -> None:
         """Accept the change of ``name`` from ``recorded`` to ``now`` or raise CacheError."""
-        if recorded.status_only(now):
-            return
-        what = "; ".join(recorded.differences(now))
         where = f"{self.generation}/{name}"
-        advice = (
-            "a memory map of it would not serve the bytes that were verified; load the cache "
-            "again (Cache.load) to verify what it holds now, or rebuild it with "
-            "`frameskip score --force`"
-        )
-        if recorded.content_may_differ(now):
-            raise CacheError(f"cache {self.path} changed since {since}: {where}: {what}; {advice}")
-        digest = fd_checksum(self._files.fd(name))
         expected = self.manifest["files"][name]["xxh3_128"]
-        if digest != expected:
+        label = f"cache {self.path}: {where}"
+        problem = self._files.unexplained(name, recorded, now, expected, label)
+        if problem is not None:
             raise CacheError(
-                f"cache {self.path} changed since {since}: {where}: {what}, and its xxh3-128 "
-                f"is now {digest}, the manifest records {expected}; {advice}"
+                f"cache {self.path} changed since {since}: {where}: {problem}; a memory map of "
+                "it would not serve the bytes that were verified; load the cache again "
+                "(Cache.load) to verify what it holds now, or rebuild it with "
+                "`frameskip score --force`"
             )
-        logger.info("cache %s: %s: %s; its checksum still matches", self.path, where, what)
 
     # -- facts --------------------------------------------------------------------------------
     @property
@@ -466,25 +455,10 @@ def _check_level(level: str) -> None:
         raise ValueError(f"verify must be one of {list(VERIFY_LEVELS)}, got {level!r}")
 
 
-def _open_current(root: Path, verify: str, attempts: int = 8) -> Cache:
-    """Open the generation ``CURRENT`` names, following a concurrent switch: a generation
-    that vanishes while it is opened was replaced, so the pointer is read again."""
-    last_error: Exception | None = None
-    for _ in range(attempts):
-        generation = read_pointer(root)
-        try:
-            return open_generation(root, generation, verify)
-        except (FileNotFoundError, CacheError) as err:
-            last_error = err
-            try:
-                moved = read_pointer(root) != generation
-            except CacheError:
-                moved = False
-            if not moved and (root / generation).is_dir():
-                break  # a real defect of this generation, not a switch
-    if isinstance(last_error, CacheError):
-        raise last_error
-    raise CacheError(f"cache {root} is incomplete: {last_error}")
+def _open_current(root: Path, verify: str) -> Cache:
+    """Open the generation ``CURRENT`` names, following a concurrent switch (a generation
+    that vanishes while it is opened was replaced: the pointer is read again)."""
+    return follow_pointer(root, lambda generation: open_generation(root, generation, verify))
 
 
 def open_generation(root: Path, generation: str, verify: str = "full") -> Cache:
@@ -515,13 +489,9 @@ def _verify_mapped(cache: Cache, level: str) -> None:
     check_structure(cache)
     if level == "full":
         check_checksums(cache)
-    for name, recorded, now in cache._files.changed():
-        if recorded.status_only(now):  # a link added or removed (a rebuild deleting it)
-            cache._files.accept(name, now)
-            continue
+    for name, what in cache._files.settle():  # a link added or removed is no change
         raise CacheError(
-            f"cache {cache.path}: {cache.generation}/{name} changed while it was verified: "
-            + "; ".join(recorded.differences(now))
+            f"cache {cache.path}: {cache.generation}/{name} changed while it was verified: {what}"
         )
 
 

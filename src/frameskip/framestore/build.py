@@ -1,10 +1,12 @@
 """Building a store: which frames, decoded once (sharded across ``torchrun`` ranks), written
-under a lock into a temporary folder and renamed into place."""
+under a lock as a new generation of the store directory, as a cache's generations are
+written (:func:`frameskip.cache.build.write_generation`): a temporary folder renamed to
+``gen-<build id>``, then the ``CURRENT`` pointer replaced atomically and the older
+generations removed."""
 
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import logging
 import os
 import time
@@ -15,17 +17,13 @@ from typing import Any
 
 import numpy as np
 
-from frameskip.fileio import (
-    atomic_directory,
-    locked,
-    make_read_only,
-    remove_temporaries,
-    save_npy,
-    write_json_atomic,
-)
+from frameskip.cache.build import prepare_root, remove_debris, write_generation
+from frameskip.cache.format import GENERATION_RE, MANIFEST, POINTER, file_checksum
+from frameskip.fileio import locked, remove_temporaries, save_npy
 from frameskip.framestore.codec import Codec, ErrorStats, describe_error
 from frameskip.framestore.decode import _Decoder, resize
 from frameskip.framestore.format import (
+    INDEX_ARRAYS,
     STORE_FORMAT,
     FrameStore,
     StoreError,
@@ -33,6 +31,8 @@ from frameskip.framestore.format import (
     _differences,
     default_store_path,
     fingerprint,
+    frame_checksums,
+    layout,
     needed_frames,
 )
 
@@ -157,7 +157,9 @@ def build_store(
                 finally:
                     decode.close()
                 _agree(outcome, world_size)
-                _share(None, world_size, barrier=True)  # rank 0 has renamed the store
+                status, message = _share(None, world_size)  # rank 0 wrote the generation
+                if status != "done":
+                    raise StoreError(message)
         seconds = time.perf_counter() - start if built else 0.0
         return BuildReport.of(FrameStore.load(out), seconds, built)
 
@@ -176,11 +178,12 @@ class _Job:
 
 
 def _build_rank0(job: _Job, out: Path, settings: dict, force: bool, world_size: int) -> bool:
-    """Rank 0 (or the only process): decide, allocate, decode its share, write the index and
-    manifest, rename. Every other rank hears the decision first. Returns whether it built."""
+    """Rank 0 (or the only process): decide, allocate, decode its share, write the index,
+    checksums and manifest as a new generation of ``out``. Every other rank hears the
+    decision first. Returns whether it built."""
     with locked(out):
-        remove_temporaries(out)
-        problems = _existing_problems(out, settings, job.cameras) if out.exists() else None
+        _remove_debris(out)
+        problems = _existing_problems(out, settings, job.cameras)
         if problems is not None and not force:
             if not problems:
                 _share(("keep", None), world_size)
@@ -191,7 +194,11 @@ def _build_rank0(job: _Job, out: Path, settings: dict, force: bool, world_size: 
             )
             _share(("refuse", message), world_size)
             raise StoreMismatchError(message)
-        with atomic_directory(out, replace=True) as tmp:
+
+        errors: dict = {}
+        agreed = []  # set once every rank's share is written: the others then wait for rank 0
+
+        def fill(tmp: Path) -> tuple[dict, dict]:
             decode = _Decoder(job.dataset)
             try:
                 try:
@@ -205,13 +212,15 @@ def _build_rank0(job: _Job, out: Path, settings: dict, force: bool, world_size: 
                 outcome = _decode_share(job, tmp, plan, decode, shapes, 0, world_size)
             finally:
                 decode.close()
-            stats = _agree(outcome, world_size)
-            for name in ("episodes", "global_from", "positions", "timestamps"):
+            stats, sums = _agree(outcome, world_size)
+            agreed.append(True)
+            for name in INDEX_ARRAYS:
                 save_npy(tmp / f"{name}.npy", plan[name])
-            errors = {key: stats[key].record() for key in job.cameras if job.codec.encoded}
+            for key in job.cameras:
+                save_npy(tmp / f"cameras/{key}.xxh3.npy", sums[key])
+            errors.update({k: stats[k].record() for k in job.cameras if job.codec.encoded})
             manifest = {
                 "format": STORE_FORMAT,
-                "build_id": hashlib.sha256(f"{time.time_ns()}{out}".encode()).hexdigest()[:16],
                 "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 "cache": str(job.cache.path),
                 "dataset_root": str(job.dataset.root),
@@ -226,20 +235,60 @@ def _build_rank0(job: _Job, out: Path, settings: dict, force: bool, world_size: 
             }
             if job.codec.encoded:
                 manifest["parts"] = [int(v) for v in _shares(plan, world_size)[1]]
-            write_json_atomic(tmp / "manifest.json", manifest)  # last: it marks a whole store
-            make_read_only(tmp)  # never written again
+            index, data = layout(manifest)
+            files = {name: _describe(tmp / name) for name in index + data}
+            return manifest, files
+
+        try:
+            write_generation(out, fill, prepare=_prepare)
+        except BaseException as err:
+            if agreed:
+                _share(("failed", f"rank 0 could not finish the build: {err}"), world_size)
+            raise
     for key in job.cameras:
         if not job.codec.exact:
             logger.info("%s %s: %s", out.name, key, describe_error(errors[key]))
-    _share(None, world_size, barrier=True)
+    _share(("done", None), world_size)
     return True
 
 
-def _existing_problems(out: Path, settings: dict, cameras: Sequence[str]) -> list[str]:
+def _describe(path: Path) -> dict:
+    """A manifest ``files`` entry: the file's size in bytes and xxh3-128 checksum."""
+    return {"bytes": path.stat().st_size, "xxh3_128": file_checksum(path)}
+
+
+def _prepare(root: Path) -> None:
+    """Create the store directory, or check it holds only generations (the files of an
+    older, single-folder store are cleared; anything else is refused)."""
+    prepare_root(root, "frameskip-frames/", StoreError, "FrameSkip frame store")
+
+
+def _remove_debris(out: Path) -> None:
+    """Under the lock: remove what killed builds left (temporaries beside and inside the
+    store, generations ``CURRENT`` does not name); inside a folder only when it holds
+    nothing else (a folder that is no store is left alone, and refused later)."""
+    if not out.is_dir():
+        remove_temporaries(out)
+        return
+    names = [p.name for p in out.iterdir() if not p.name.startswith(".")]
+    if all(name == POINTER or GENERATION_RE.match(name) for name in names):
+        remove_debris(out)
+    else:
+        remove_temporaries(out)
+
+
+def _existing_problems(out: Path, settings: dict, cameras: Sequence[str]) -> list[str] | None:
+    """What differs between the store at ``out`` and these settings (empty: it is up to
+    date), after checking all of it (``full``); None when there is no loadable store (a
+    damaged or older one is rebuilt, as a cache is)."""
+    if not out.exists():
+        return None
     try:
-        store = FrameStore.load(out)
+        store = FrameStore.load(out, verify="full")
     except StoreError as err:
-        return [str(err)]
+        if (out / POINTER).exists() or (out / MANIFEST).exists():
+            logger.warning("rebuilding %s: %s", out, err)
+        return None
     stored = {k: store.manifest.get(k) for k in settings}
     problems = _differences(stored, settings)
     if sorted(store.cameras) != sorted(cameras):
@@ -351,23 +400,25 @@ def _shares(plan: dict, world_size: int) -> tuple[np.ndarray, np.ndarray]:
 def _decode_share(job: _Job, tmp, plan, decode, shapes, rank, world_size):
     """Decode this rank's share of the episodes into the cameras' files (raw: its rows of
     the shared arrays; encoded: its own part of each camera). Returns ``(error or None,
-    {camera: ErrorStats})``; alone it raises instead of returning an error."""
+    ({camera: ErrorStats}, {camera: (n,) uint64 checksums of its frames}))``; alone it
+    raises instead of returning an error."""
     try:
-        stats = _decode_episodes(job, tmp, plan, decode, shapes, rank, world_size)
+        share = _decode_episodes(job, tmp, plan, decode, shapes, rank, world_size)
     except Exception as err:  # noqa: BLE001 - reported to every rank by _agree
         if world_size <= 1:
             raise
         return f"{type(err).__name__}: {err}", None
-    return None, stats
+    return None, share
 
 
-def _decode_episodes(job: _Job, tmp, plan, decode, shapes, rank, world_size) -> dict:
+def _decode_episodes(job: _Job, tmp, plan, decode, shapes, rank, world_size) -> tuple:
     episodes = plan["per_episode"]
     bounds, _slot_bounds = _shares(plan, world_size)
     lo, hi = int(bounds[rank]), int(bounds[rank + 1])
     counts = np.array([frames.size for _, _, frames in episodes], dtype=np.int64)
     first_slot = np.concatenate([[0], np.cumsum(counts)])
     stats = {key: ErrorStats() for key in job.cameras}
+    sums = {}
     for key in job.cameras:
         shape = tuple(shapes[key])
         writer = (
@@ -394,12 +445,14 @@ def _decode_episodes(job: _Job, tmp, plan, decode, shapes, rank, world_size) -> 
                     writer.write(block, slot + start)
                 if job.progress is not None:
                     job.progress(done, hi - lo)
-    return stats
+        sums[key] = np.asarray(writer.sums, dtype=np.uint64)
+    return stats, sums
 
 
 class _RawWriter:
     """Writes blocks of (S, C, H, W) uint8 rows into a ``.npy`` file at their slots with
-    ``pwrite`` (no memory map: dirty mapped pages would count as resident memory)."""
+    ``pwrite`` (no memory map: dirty mapped pages would count as resident memory), and
+    keeps each row's checksum (``sums``, in the order written)."""
 
     def __init__(self, path: Path, shape: tuple) -> None:
         fmt = np.lib.format
@@ -409,9 +462,11 @@ class _RawWriter:
             (fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0)(fh)
             self.data_offset = fh.tell()
         self.fd = os.open(path, os.O_WRONLY)
+        self.sums: list[int] = []
 
     def write(self, block: np.ndarray, slot: int) -> None:
         data = np.ascontiguousarray(block)
+        self.sums.extend(frame_checksums(data).tolist())
         view, at = data.reshape(-1).data, self.data_offset + slot * self.frame_bytes
         while view:
             written = os.pwrite(self.fd, view, at)
@@ -430,22 +485,25 @@ class _RawWriter:
 
 class _PartWriter:
     """Appends encoded frames to one part (``<key>.part-<rank>.bin``) and, when closed, its
-    (n + 1,) int64 byte offsets (``.offsets.npy``). Every frame is decoded again and
-    compared with the frame it was made from (``stats``); PNG must give it back exactly."""
+    (n + 1,) int64 byte offsets (``.offsets.npy``); keeps each frame's checksum (``sums``).
+    Every frame is decoded again and compared with the frame it was made from (``stats``);
+    PNG must give it back exactly."""
 
     def __init__(self, base: Path, codec: Codec, stats: ErrorStats) -> None:
         self.base, self.codec, self.stats = base, codec, stats
         self.data = open(f"{base}.bin", "wb")  # noqa: SIM115 - closed in __exit__
         self.lengths: list[int] = []
+        self.sums: list[int] = []
 
     def write(self, block: np.ndarray, slot: int) -> None:
         channels, height, width = block.shape[1:]
         back = np.empty((block.shape[0], height, width, channels), dtype=np.uint8)
-        for i, frame in enumerate(block):
-            encoded = self.codec.encode(frame)
-            self.data.write(encoded)
-            self.lengths.append(len(encoded))
-            self.codec.decode_into(encoded, back[i, ..., 0] if channels == 1 else back[i])
+        encoded = [self.codec.encode(frame) for frame in block]
+        self.sums.extend(frame_checksums(encoded).tolist())
+        for i, image in enumerate(encoded):
+            self.data.write(image)
+            self.lengths.append(len(image))
+            self.codec.decode_into(image, back[i, ..., 0] if channels == 1 else back[i])
         stored = back.transpose(0, 3, 1, 2)
         if self.codec.exact and not np.array_equal(stored, block):
             raise StoreError(
@@ -491,36 +549,36 @@ def _world() -> Iterator[tuple[int, int]]:
             dist.destroy_process_group()
 
 
-def _agree(outcome: tuple[str | None, dict | None], world_size: int) -> dict:
+def _agree(outcome: tuple[str | None, tuple | None], world_size: int) -> tuple[dict, dict]:
     """Raise on every rank if any rank's share failed (a collective); else the ranks'
-    error statistics, merged per camera."""
-    error, stats = outcome
+    error statistics merged per camera, and per camera the (N,) uint64 checksums of every
+    frame (the ranks' shares are consecutive runs of slots, in rank order)."""
+    error, share = outcome
     if world_size <= 1:
-        return stats or {}
+        assert share is not None  # alone, a failed share raised
+        return share
     import torch.distributed as dist
 
     outcomes: list = [None] * world_size
-    dist.all_gather_object(outcomes, (error, stats))
+    dist.all_gather_object(outcomes, (error, share))
     failed = [f"rank {r}: {e}" for r, (e, _s) in enumerate(outcomes) if e is not None]
     if failed:
         raise StoreError("the distributed store build failed: " + "; ".join(failed))
     merged: dict[str, ErrorStats] = {}
-    for _e, per_camera in outcomes:
+    for _e, (per_camera, _sums) in outcomes:
         for key, value in per_camera.items():
             merged.setdefault(key, ErrorStats()).merge(value)
-    return merged
+    keys = outcomes[0][1][1]
+    sums = {key: np.concatenate([s[key] for _e, (_st, s) in outcomes]) for key in keys}
+    return merged, sums
 
 
-def _share(value, world_size: int, *, barrier: bool = False):
-    """Rank 0's ``value`` on every rank (a collective); with ``barrier`` also wait until
-    every rank got here. A no-op for one process."""
+def _share(value, world_size: int):
+    """Rank 0's ``value`` on every rank (a collective); a no-op for one process."""
     if world_size <= 1:
         return value
     import torch.distributed as dist
 
-    if barrier:
-        dist.barrier()
-        return None
     box = [value]
     dist.broadcast_object_list(box, src=0)
     return box[0]
