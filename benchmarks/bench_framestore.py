@@ -26,8 +26,11 @@ raw store's size, >= 2.5x the lerobot loader over the pruned phase and >= 2x ove
 cycle; the raw store's pruned batches >= 80% of ``transport only``. Beside samples/s it
 prints samples per CPU-second (this process and its workers, all threads): on a machine
 shared with other jobs, wall time depends on how much CPU each loader manages to take, CPU
-time much less. ``--profile`` also times, in this process, where a pruned batch's time
-goes (item assembly, the store read, the float conversion, collation).
+time much less. Before the pruned phase it prints, per store, what checking every frame
+read against its checksum costs a pruned item: the time spent in the check against the
+whole item, in this process with one thread, measured in the same rounds. ``--profile``
+also times, in this process, where a pruned batch's time goes (item assembly, the store
+read, the float conversion, collation).
 
     python benchmarks/bench_framestore.py [--footage metaworld|synthetic] [--size 224]
         [--codecs raw,jpeg] [--quality 90] [--uint8] [--rounds 3] [--camera-offsets -1,0]
@@ -179,7 +182,7 @@ def loaders(root, cache, reports, batches, schedule, args):
         out[f"store {report.codec}"] = make(stored[codec], batch_sampler=pairs, **common)
     first = next(iter(stored.values()))
     out["transport only"] = make(TransportOnly(first), batch_sampler=batches, **common)
-    return out, first
+    return out, stored
 
 
 class TransportOnly:
@@ -270,6 +273,51 @@ def profile(dataset, batches, rounds: int = 3) -> None:
         print(f"  {name:<48}{statistics.median(values) * 1e6:>9.0f} us")
 
 
+def checksum_cost(stored: dict, batches, rounds: int = 3) -> None:
+    """What checking every frame read against its checksum costs a pruned item, per store:
+    the time spent in the check (``FrameStore._check_sums``, timed inside the real item
+    path) against the whole item (``__getitems__``), in this process with one thread, in
+    the same rounds; medians of the rounds."""
+    import torch
+
+    from frameskip.framestore.format import FrameStore
+
+    torch.set_num_threads(1)
+    original = FrameStore._check_sums
+    spent = [0.0]
+
+    def timed(self, *args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return original(self, *args, **kwargs)
+        finally:
+            spent[0] += time.perf_counter() - t0
+
+    picks = [[(i, PRUNED) for i in b] for b in batches]
+    items = sum(len(b) for b in picks)
+    print()
+    print("checksum of every frame read, per pruned item (this process, 1 thread, medians):")
+    FrameStore._check_sums = timed  # type: ignore[method-assign]
+    try:
+        for codec, dataset in stored.items():
+            dataset.__getitems__(picks[0])  # warm: buffers, columns, page cache
+            item, check = [], []
+            for _ in range(rounds):
+                spent[0] = 0.0
+                t0 = time.perf_counter()
+                for b in picks:
+                    dataset.__getitems__(b)
+                item.append((time.perf_counter() - t0) / items)
+                check.append(spent[0] / items)
+            share = statistics.median(c / i for c, i in zip(check, item))
+            print(
+                f"  store {codec:<6} item {statistics.median(item) * 1e6:>7.0f} us, checksum "
+                f"{statistics.median(check) * 1e6:>6.1f} us ({share:.1%} of the item)"
+            )
+    finally:
+        FrameStore._check_sums = original  # type: ignore[method-assign]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--footage", choices=["metaworld", "synthetic"], default="metaworld")
@@ -341,9 +389,11 @@ def main() -> None:
         phases = dict(every[name] for name in args.phases.split(",") if name in every)
         results: dict[str, dict[str, list[tuple[float, float]]]] = {}
         for phase, schedule in phases.items():
-            group, first = loaders(root, cache, reports, batches, schedule, args)
-            if args.profile and phase.startswith("pruned"):
-                profile(first, batches[:16])
+            group, stored = loaders(root, cache, reports, batches, schedule, args)
+            if phase.startswith("pruned"):
+                checksum_cost(stored, batches[:16])
+                if args.profile:
+                    profile(next(iter(stored.values())), batches[:16])
             for loader in group.values():  # start and warm the workers
                 epoch(loader)
             rates: dict[str, list[tuple[float, float]]] = {k: [] for k in group}

@@ -1181,3 +1181,27 @@ def test_a_write_error_mid_build_leaves_nothing_behind(two_cameras, tmp_path):
     with pytest.raises(StoreError, match="not a frame store"):
         FrameStore.load(out)
     assert build_store(cache, 0.2, codec="jpeg", out=out).rebuilt
+
+
+def test_verify_command_checks_a_whole_store(two_cameras, store, tmp_path):
+    from click.testing import CliRunner
+
+    from frameskip.cli import main
+
+    root, cache = two_cameras
+    for level in ("full", "index", "headers"):
+        run = CliRunner().invoke(main, ["verify", str(store.path), "--level", level])
+        assert run.exit_code == 0, run.output
+        assert run.output.startswith(f"ok: {store.path} ({store.generation}):")
+        assert f"verified ({level})" in run.output
+    wrong = CliRunner().invoke(main, ["verify", str(store.path), "--level", "structure"])
+    assert wrong.exit_code == 2 and "a frame store's levels: full, index, headers" in wrong.output
+    wrong = CliRunner().invoke(main, ["verify", str(cache.path), "--level", "index"])
+    assert wrong.exit_code == 2 and "checks frame stores" in wrong.output
+    copy = _writable_copy(store.path, tmp_path / "damaged")
+    name, begin, end = _frame_span(store, WRIST, 9)
+    _flip_inside(_generation(copy) / name, begin, end, "raw")
+    assert CliRunner().invoke(main, ["verify", str(copy), "--level", "index"]).exit_code == 0
+    run = CliRunner().invoke(main, ["verify", str(copy)])
+    assert run.exit_code == 1 and run.output.count("\n") == 1, run.output
+    assert f"{name}: frame 9 (episode" in run.output and "fails its checksum" in run.output

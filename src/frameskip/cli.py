@@ -753,21 +753,42 @@ def materialize(
 
 
 @main.command()
-@click.argument("cache_dir", metavar="CACHE", type=click.Path(exists=True, file_okay=False))
+@click.argument("cache_dir", metavar="CACHE|STORE", type=click.Path(exists=True, file_okay=False))
 @click.option(
     "--level",
-    type=click.Choice(["full", "structure", "headers"]),
+    type=click.Choice(["full", "structure", "index", "headers"]),
     default="full",
     show_default=True,
-    help="full: structure + every array's checksum; structure: all invariants, no "
-    "checksums; headers: manifest, file sizes, dtypes, shapes (no array read).",
+    help="full: every file's checksum (a cache's arrays and invariants; a store's every "
+    "frame); structure (caches): all invariants, no checksums; index (stores): the "
+    "checksums of all files but the frames'; headers: manifest, file sizes, headers.",
 )
 def verify(cache_dir, level):
-    """Check a cache: its manifest schema, every array's layout and invariants, and (full)
-    every array's checksum. Exits 1 naming the file and what is broken."""
+    """Check a cache or a frame store: its manifest schema, every file's layout and (full)
+    every file's checksum. Exits 1 naming the file (and frame) and what is broken."""
     from frameskip.cache import Cache
+    from frameskip.framestore import VERIFY_LEVELS, FrameStore
+    from frameskip.framestore.format import is_store
 
     start = time.perf_counter()
+    if is_store(Path(cache_dir)):
+        if level not in VERIFY_LEVELS:
+            raise click.UsageError(
+                f"--level {level} checks caches; a frame store's levels: {', '.join(VERIFY_LEVELS)}"
+            )
+        store = FrameStore.load(cache_dir, verify=level)
+        console.print(
+            f"ok: {store.path} ({store.generation}): {len(store.manifest['files'])} files, "
+            f"{store.bytes() / 2**20:.1f} MiB, {store.positions.size:,} frames of "
+            f"{', '.join(store.cameras)} ({store.codec.label}); verified ({level}) in "
+            f"{time.perf_counter() - start:.3f} s",
+            soft_wrap=True,
+        )
+        return
+    if level == "index":
+        raise click.UsageError(
+            "--level index checks frame stores; a cache's: full, structure, headers"
+        )
     cache = Cache.load(cache_dir, verify=level)
     elapsed = time.perf_counter() - start
     files = cache.manifest["files"]

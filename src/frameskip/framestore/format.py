@@ -478,6 +478,21 @@ class FrameStore:
         self.__dict__.update(loaded.__dict__)
 
 
+def is_store(path: Path) -> bool:
+    """Whether ``path`` holds a frame store (of this layout or an older one), loadable or
+    not: the manifest of the generation its ``CURRENT`` names, or its own manifest, has a
+    ``frameskip-frames/`` format."""
+    manifest = path / MANIFEST
+    try:
+        pointer = parse_pointer((path / POINTER).read_bytes()[:256])
+        if pointer is not None:
+            manifest = path / pointer / MANIFEST
+        found = json.loads(manifest.read_text()).get("format")
+    except (OSError, ValueError, AttributeError):
+        return False
+    return isinstance(found, str) and found.startswith("frameskip-frames/")
+
+
 # -- opening a generation -------------------------------------------------------------------------
 
 
