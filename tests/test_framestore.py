@@ -1205,3 +1205,75 @@ def test_verify_command_checks_a_whole_store(two_cameras, store, tmp_path):
     run = CliRunner().invoke(main, ["verify", str(copy)])
     assert run.exit_code == 1 and run.output.count("\n") == 1, run.output
     assert f"{name}: frame 9 (episode" in run.output and "fails its checksum" in run.output
+
+
+RANK_KILLED = textwrap.dedent(
+    """
+    import os, sys, time
+    from frameskip import Cache
+    from frameskip.framestore import build_store
+    from frameskip.framestore.decode import _Decoder
+
+    cache_path, out, pid_file, codec = sys.argv[1:5]
+    if os.environ["RANK"] == "1":  # rank 1 stops inside its share, to be killed there
+        original = _Decoder.__call__
+
+        def paused(self, *args, **kwargs):
+            frames = original(self, *args, **kwargs)
+            with open(pid_file + ".tmp", "w") as fh:
+                fh.write(str(os.getpid()))
+            os.replace(pid_file + ".tmp", pid_file)
+            time.sleep(120)
+            return frames
+
+        _Decoder.__call__ = paused
+    build_store(Cache.load(cache_path), 0.2, out=out, codec=codec)
+    """
+)
+
+
+@pytest.mark.parametrize("codec", ["raw", "jpeg"])
+def test_a_sharded_build_with_a_rank_killed_leaves_nothing_that_loads(two_cameras, codec, tmp_path):
+    import socket
+
+    root, cache = two_cameras
+    script, out, pid_file = tmp_path / "build.py", tmp_path / "store", tmp_path / "rank1.pid"
+    script.write_text(RANK_KILLED)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc-per-node=2",
+            f"--master-port={port}",
+            str(script),
+            str(cache.path),
+            str(out),
+            str(pid_file),
+            codec,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    try:
+        deadline = time.monotonic() + 240
+        while not pid_file.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert pid_file.exists(), proc.communicate(timeout=60)[1][-3000:]
+        os.kill(int(pid_file.read_text()), signal.SIGKILL)
+        proc.communicate(timeout=180)  # torchrun stops rank 0 as well
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode != 0
+    with pytest.raises(StoreError, match="not a frame store"):
+        FrameStore.load(out)
+    assert build_store(cache, 0.2, out=out, codec=codec).rebuilt
+    assert sorted(p.name for p in out.iterdir()) == [POINTER, FrameStore.load(out).generation]
+    assert not any(".tmp-" in p.name for p in tmp_path.iterdir())
