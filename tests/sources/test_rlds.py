@@ -519,6 +519,16 @@ def test_builder_dirs_are_found_below_a_data_dir(tmp_path, rlds_dir, written):
         shutil.copytree(written[name].parent, both / name / "frameskip_rlds")
     with pytest.raises(SourceError, match=r"holds 2 RLDS builder directories \(main/"):
         open_source(both)
+    mixed = tmp_path / "mixed"  # <name>/<version> beside <name>/<config>/<version>
+    shutil.copytree(written["main"].parent, mixed / "frameskip_rlds")
+    shutil.copytree(config.parent.parent, mixed / "other_rlds")
+    with pytest.raises(
+        SourceError,
+        match=r"holds 2 RLDS builder directories \(frameskip_rlds/1.0.0, "
+        r"other_rlds/small/1.0.0\); pass one of them",
+    ):
+        open_source(mixed)
+    assert open_source(mixed / "other_rlds" / "small" / "1.0.0").root.parts[-2] == "small"
     with pytest.raises(SourceError, match=r"^gs://bucket/bridge/0.1.0: gs:// paths are not read"):
         open_source("gs://bucket/bridge/0.1.0")
 
@@ -574,6 +584,9 @@ def test_a_per_step_key_must_be_constant_over_the_episode(written):
         open_source(written["changing-key"], episode_key="steps/episode_index").read_actions()
     with pytest.raises(SourceKeyError, match="episode key 'episode_metadata/missing' is not in"):
         open_source(written["rlds-base"], episode_key="episode_metadata/missing")
+    for empty in (",", " , ,"):
+        with pytest.raises(ValueError, match=f"episode key {empty!r} names no field; expected"):
+            open_source(written["rlds-base"], episode_key=empty)
 
 
 # ---------------------------------------------------------------- other layouts
@@ -676,6 +689,9 @@ def test_cli_episode_key_gripper_summary_and_reuse(rlds_dir, tmp_path):
     assert Cache.load(tmp_path / "n").manifest["gripper_dims"] is None
     url = CliRunner().invoke(main, ["score", "gs://bucket/bridge/0.1.0"])
     assert url.exit_code != 0 and "gs:// paths are not read" in url.output
+    empty = CliRunner().invoke(main, [*args, "--episode-key", ","])
+    assert empty.exit_code == 1 and empty.output.count("\n") == 1, empty.output
+    assert "episode key ',' names no field" in empty.output
 
 
 def test_report_and_inspect_reopen_split_and_keyed_caches(written, rlds_dir, tmp_path):

@@ -420,9 +420,11 @@ def test_a_per_step_key_must_be_constant(keyed):
     paths = tf.constant([file_path(0), file_path(0), file_path(1)])
     with pytest.raises(
         tf.errors.InvalidArgumentError,
-        match="FrameSkip: episode key 'meta/file_path' is a per-step vector",
+        match="^FrameSkip: episode key 'meta/file_path' is a per-step vector",
     ):
         remap({"meta": {"file_path": paths}, "action": tf.zeros([3, 7])})
+    with pytest.raises(tf.errors.InvalidArgumentError, match=r"^FrameSkip: .* \(or empty\)"):
+        remap({"meta": {"file_path": paths[:0]}, "action": tf.zeros([0, 7])})
     with pytest.raises(ValueError, match="episode key 'meta/file_path' has shape"):
         remap({"meta": {"file_path": tf.reshape(paths, [3, 1])}, "action": tf.zeros([3, 7])})
 
@@ -534,8 +536,10 @@ def test_errors_name_what_is_wrong(rlds, tmp_path):
     with pytest.raises(CacheMismatchError):
         TrajectoryRemap(other, 0.2, episode_key="frameskip_episode", source=source)
     remap = TrajectoryRemap(cache, 0.2)
-    with pytest.raises(tf.errors.InvalidArgumentError, match="FrameSkip: no episode of the cache"):
+    with pytest.raises(tf.errors.InvalidArgumentError) as refused:  # eager: ours comes first
         remap({"action": tf.zeros([5, 7]), "tfds_id": tf.constant("elsewhere__3")})
+    assert refused.value.message.startswith("FrameSkip: no episode of the cache "), refused.value
+    assert "= elsewhere__3 (a trajectory of another split" in refused.value.message
     with pytest.raises(KeyError, match="decode= names 'observation/depth'"):
         TrajectoryRemap(cache, 0.2, decode=["observation/depth"])(
             {"action": tf.zeros([5, 7]), "tfds_id": tf.constant("x__0"), "observation": {}}
@@ -554,6 +558,38 @@ def test_episode_ids_from_metadata_key(rlds):
             ep == int(traj["episode_metadata"]["episode_id"]) == traj[FRAMESKIP_KEY]["episode"][0]
         )
         assert len(traj["action"]) == int(keyed_cache.lengths[keyed_cache.position(ep)])
+
+
+def test_top_level_episode_fields_of_an_rlds_base_layout_are_kept(tmp_path):
+    """``rlds_base`` keeps each entry of ``episode_metadata_info`` as an episode field of
+    its own (beside ``steps``); a cache keyed by one serves FrameSkip's own loader."""
+    from frameskip.testing.rlds import write_rlds_base_dataset
+
+    rng = np.random.default_rng(3)
+    trajs = [
+        {
+            "actions": rng.normal(size=(n, 4)),
+            "front": rng.integers(0, 255, (n, 8, 8, 3), dtype=np.uint8),
+            "wrist": rng.integers(0, 255, (n, 8, 8, 3), dtype=np.uint8),
+        }
+        for n in (12, 15, 11, 14)
+    ]
+    root = write_rlds_base_dataset(tmp_path / "base", trajs, top_level_metadata=True)
+    source = open_source(root, episode_key="episode_id")
+    cache = Cache.build(source, ratios=(0.2,), out=tmp_path / "cache")
+    remap = TrajectoryRemap(cache, 0.2)
+    remapped = dict(zip(cache.episodes.tolist(), remapped_timesteps(cache, 0.2), strict=True))
+    seen = []
+    for traj in load_trajectories(source).map(remap).as_numpy_iterator():
+        episode = int(traj["episode_id"])
+        assert traj["file_path"].decode() == f"/data/raw/run_{episode:03d}.npy"
+        assert (traj[FRAMESKIP_KEY]["episode"] == episode).all()
+        steps = remapped[episode]
+        np.testing.assert_array_equal(traj[FRAMESKIP_KEY]["remapped_timestep"], steps)
+        want = trajs[episode]["actions"][steps]  # the loader's float32 of the stored float64
+        np.testing.assert_allclose(traj["action"], want, rtol=1e-6, atol=1e-7)
+        seen.append(episode)
+    assert sorted(seen) == [0, 1, 2, 3]
 
 
 def test_import_frameskip_pulls_in_no_tensorflow():

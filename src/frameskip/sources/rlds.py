@@ -10,10 +10,13 @@ and ``<name>-<split>.tfrecord-<i>-of-<n>`` shards; each record is one episode wh
 Reading: TensorFlow Datasets interprets the directory (feature spec, splits, shard files);
 the records are read in Python, both TFRecord checksums (CRC-32C) verified, parsed with
 TFDS's ``tf.train.Example`` protobuf, and only the requested keys are converted, so images
-are never decoded for actions. Measured (``benchmarks/bench_rlds.py``, figures in the
-README): about 2x faster than TFDS's TensorFlow parser over the same keys in a tf.data
-map, and over 100x faster than iterating ``builder.as_dataset`` step by step. Needs the
-``rlds`` extra.
+are never decoded for actions. Measured (``benchmarks/bench_rlds.py``, figures in
+``docs/guide/performance.md``): 1.0 - 2.3x as fast as TFDS's TensorFlow parser over the
+same keys in a tf.data map over three runs under load, and 1.04x in the last one, so this
+framing reader does not reliably beat the library; it is kept because it gives each
+record's byte offset (the frame reader then reads one episode without scanning its shard)
+and loads no TensorFlow. Against iterating ``builder.as_dataset`` step by step it was
+51 - 143x as fast. Needs the ``rlds`` extra.
 
 Keys are ``/``-separated paths into the feature spec: the action key defaults to
 ``steps/action``; several keys separated by commas are concatenated (e.g. RT-1's
@@ -161,19 +164,18 @@ def find_builder_dir(path: str | Path) -> Path | None:
 
     Accepts a builder directory, a dataset's name folder (``<name>/<version>``), a config
     folder and a TFDS ``data_dir`` holding one builder (``<name>/[<config>/]<version>``).
-    None when there is none; SourceError listing them when there are several.
+    None when there is none; SourceError listing them all (at every depth) when there are
+    several: name one by its path.
     """
     path = Path(path)
     if is_rlds_dir(path):
         return path
     if not path.is_dir():
         return None
-    found: list[Path] = []
+    found: list[Path] = []  # every depth: <name>/<version> beside <name>/<config>/<version>
     for depth in ("*", "*/*", "*/*/*"):
         found += [p.parent for p in sorted(path.glob(f"{depth}/dataset_info.json"))]
-        found = [p for p in found if is_rlds_dir(p)]
-        if found:
-            break
+    found = sorted({p for p in found if is_rlds_dir(p)})
     if len(found) > 1:
         shown = ", ".join(str(p.relative_to(path)) for p in found[:10])
         raise SourceError(
@@ -285,6 +287,11 @@ class RLDSSource(TrajectorySource):
         self._key_kind = "tfds_id"
         if episode_key is not None and str(episode_key).strip():
             self._key_fields = tuple(k.strip() for k in str(episode_key).split(",") if k.strip())
+            if not self._key_fields:
+                raise ValueError(
+                    f"{self.root}: episode key {episode_key!r} names no field; expected "
+                    "field names separated by commas, e.g. episode_metadata/file_path"
+                )
             self.episode_key = ",".join(self._key_fields)
             kinds = [self._check_episode_key(k) for k in self._key_fields]
             single_int = len(kinds) == 1 and kinds[0] == "integer"

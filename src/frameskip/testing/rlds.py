@@ -245,14 +245,17 @@ def write_rlds_base_dataset(
     *,
     name: str = "rlds_base_style",
     num_shards: int = 2,
+    top_level_metadata: bool = False,
 ) -> Path:
     """An RLDS dataset through ``tfds.rlds.rlds_base`` with float64 actions and two cameras.
 
     Each trajectory maps ``actions`` to (T, D), ``front`` to (T, H, W, 3) uint8 (stored as
     PNG) and ``wrist`` to (T, H, W, 3) uint8 (stored as JPEG). ``episode_metadata`` holds
-    ``episode_id`` (the input position) and ``file_path``; ``steps/episode_index`` repeats
-    the input position on every step (a per-step episode key), or holds the trajectory's
-    ``episode_index`` (T,) when given.
+    ``episode_id`` (the input position) and ``file_path``; with ``top_level_metadata`` the
+    two are episode fields of their own beside ``steps`` (as ``rlds_base`` writes every
+    entry of ``episode_metadata_info``). ``steps/episode_index`` repeats the input position
+    on every step (a per-step episode key), or holds the trajectory's ``episode_index``
+    (T,) when given.
     """
     tfds = _tfds()
     from tensorflow_datasets.rlds import rlds_base
@@ -272,11 +275,15 @@ def write_rlds_base_dataset(
         reward_info=tfds.features.Scalar(dtype=np.float64),
         discount_info=tfds.features.Scalar(dtype=np.float64),
         step_metadata_info={"episode_index": tfds.features.Scalar(dtype=np.int64)},
-        episode_metadata_info={
-            "episode_metadata": tfds.features.FeaturesDict(
-                {"episode_id": np.int64, "file_path": tfds.features.Text()}
-            )
-        },
+        episode_metadata_info=(
+            {"episode_id": np.int64, "file_path": tfds.features.Text()}
+            if top_level_metadata
+            else {
+                "episode_metadata": tfds.features.FeaturesDict(
+                    {"episode_id": np.int64, "file_path": tfds.features.Text()}
+                )
+            }
+        ),
     )
 
     def examples():
@@ -302,7 +309,8 @@ def write_rlds_base_dataset(
                 for t in range(n)
             ]
             meta = {"episode_id": i, "file_path": f"/data/raw/run_{i:03d}.npy"}
-            yield f"episode_{i}", {"steps": steps, "episode_metadata": meta}
+            fields = meta if top_level_metadata else {"episode_metadata": meta}
+            yield f"episode_{i}", {"steps": steps, **fields}
 
     return write_tfds_builder(
         root, {"train": examples}, name=name, rlds_config=rlds_config, num_shards=num_shards

@@ -79,6 +79,36 @@ def _tf():
     return require("tensorflow", "rlds", "the tf.data integration")
 
 
+def _checked(value, condition, data: Sequence, summarize: int = 3):
+    """``value`` once ``condition`` (a scalar bool tensor) holds; else an
+    InvalidArgumentError whose text is ``data`` (strings and tensors, joined).
+
+    Run eagerly (a trajectory remapped outside a pipeline) the check runs here and the
+    error's text starts with FrameSkip's sentence; inside a ``tf.data`` pipeline it is an
+    Assert op, and TensorFlow puts its own location before ``assertion failed: [...]``.
+    """
+    tf = _tf()
+    if tf.executing_eagerly():
+        if not bool(condition):
+            raise tf.errors.InvalidArgumentError(
+                None, None, " ".join(_shown(d, summarize) for d in data)
+            )
+        return value
+    check = tf.debugging.Assert(condition, list(data), summarize=summarize)
+    with tf.control_dependencies([check]):
+        return tf.identity(value)
+
+
+def _shown(item, summarize: int) -> str:
+    """One part of an eager check's message: text as it is, a tensor's first values."""
+    if isinstance(item, str):
+        return item
+    values = np.asarray(item).reshape(-1)
+    shown = [v.decode(errors="replace") if isinstance(v, bytes) else str(v) for v in values]
+    more = ", ..." if values.size > summarize else ""
+    return ", ".join(shown[:summarize]) + more if values.size != 1 else shown[0]
+
+
 def remapped_timesteps(cache: Cache, ratio: float) -> list[np.ndarray]:
     """Per cached episode (in ``cache.episodes`` order), ``(T,)`` int64: the timestep each
     step t is served from at ``ratio`` (first retained >= t, else the last retained)."""
@@ -275,17 +305,12 @@ class _Identify:
         if x.shape.rank == 0:
             return x
         same = tf.reduce_all(tf.equal(x, x[:1]))
-        check = tf.debugging.Assert(
-            tf.logical_and(tf.size(x) > 0, same),
-            [
-                f"FrameSkip: episode key {path!r} is a per-step vector that is not constant "
-                "over the trajectory (or empty); one trajectory must be one episode. Values:",
-                x,
-            ],
-            summarize=8,
+        message = (
+            f"FrameSkip: episode key {path!r} is a per-step vector that is not constant "
+            "over the trajectory (or empty); one trajectory must be one episode. Values:"
         )
-        with tf.control_dependencies([check]):
-            return tf.identity(x[0])
+        held = tf.logical_and(tf.size(x) > 0, same)
+        return _checked(x, held, [message, x], summarize=8)[0]
 
     def value(self, traj):
         """The trajectory's key as the table holds it (int64 or string scalar)."""
@@ -315,20 +340,15 @@ class _Identify:
 
     def row(self, traj):
         """(row in the cache, key value): the row asserted to exist."""
-        tf = self._tf
         value = self.value(traj)
         row = self.table.lookup(value)
-        check = tf.debugging.Assert(
-            row >= 0,
-            [
-                f"FrameSkip: no episode of the cache {self.cache.path} has "
-                f"{self.identity.describe()} =",
-                value,
-                "(a trajectory of another split or dataset, or a key changed by a transform)",
-            ],
-        )
-        with tf.control_dependencies([check]):
-            return tf.identity(row), value
+        message = [
+            f"FrameSkip: no episode of the cache {self.cache.path} has "
+            f"{self.identity.describe()} =",
+            value,
+            "(a trajectory of another split or dataset, or a key changed by a transform)",
+        ]
+        return _checked(row, row >= 0, message), value
 
 
 # -- decoding after the gather --------------------------------------------------------------
@@ -473,12 +493,9 @@ class TrajectoryRemap:
         episode = tf.cast(episode, tf.int64)
         row = tf.searchsorted(self._episodes, episode[None])[0]
         row = tf.minimum(row, tf.size(self._episodes, out_type=tf.int64) - 1)
-        check = tf.debugging.Assert(
-            tf.equal(tf.gather(self._episodes, row), episode),
-            [f"FrameSkip: episode not in the cache {self.cache.path}:", episode],
-        )
-        with tf.control_dependencies([check]):
-            return self.indices_of_row(row)
+        found = tf.equal(tf.gather(self._episodes, row), episode)
+        message = [f"FrameSkip: episode not in the cache {self.cache.path}:", episode]
+        return self.indices_of_row(_checked(row, found, message))
 
     def locate(self, traj):
         """``(cache row, episode id, (T,) remapped timesteps)`` of a trajectory."""
@@ -509,12 +526,11 @@ class TrajectoryRemap:
                 f"cache {self.cache.path} (a cache of another dataset?); episode, steps, "
                 "cached length:"
             )
-            check = tf.debugging.Assert(tf.equal(steps, length), [message, episode, steps, length])
-            with tf.control_dependencies([check]):
-                if unique is not None and name in paths:
-                    decoded = self.decoders.decode(name, tf.gather(x, unique))
-                    return tf.gather(decoded, position)
-                return tf.gather(x, index)
+            x = _checked(x, tf.equal(steps, length), [message, episode, steps, length])
+            if unique is not None and name in paths:
+                decoded = self.decoders.decode(name, tf.gather(x, unique))
+                return tf.gather(decoded, position)
+            return tf.gather(x, index)
 
         return _map_with_paths(one, dict(traj))
 
@@ -753,8 +769,10 @@ def load_trajectories(
     """An RLDS split as a ``tf.data.Dataset`` of trajectories (one per episode).
 
     Each trajectory holds the episode's ``steps`` batched into ``(T, ...)`` tensors at the
-    top level (``action``, ``observation``, ``is_first``...), ``episode_metadata`` when the
-    dataset has it, ``tfds_id`` and ``frameskip_episode`` (the source's episode id). With
+    top level (``action``, ``observation``, ``is_first``...), every episode-level field as
+    the dataset has it (``episode_metadata``, or the fields an ``rlds_base`` builder keeps
+    beside ``steps``, such as ``episode_id``: what ``--episode-key`` can name), ``tfds_id``
+    and ``frameskip_episode`` (the source's episode id). With
     ``decode_images=False`` the cameras stay encoded (``tfds.decode.SkipDecoding``), to be
     decoded after FrameSkip's gather (``decode=``). ``decoders`` / ``read_config`` go to
     ``builder.as_dataset`` (``add_tfds_id`` is always set).
@@ -782,9 +800,15 @@ def load_trajectories(
         if isinstance(steps, tf.data.Dataset):
             steps = steps.batch(np.iinfo(np.int32).max).get_single_element()
         traj = dict(steps)
-        if "episode_metadata" in episode:
-            traj["episode_metadata"] = episode["episode_metadata"]
-        traj["tfds_id"] = episode["tfds_id"]
+        for name, value in episode.items():  # episode_metadata, or rlds_base's own fields
+            if name == "steps":
+                continue
+            if name in traj:
+                raise ValueError(
+                    f"FrameSkip: {source.root}: episode field {name!r} has the name of a step "
+                    "field; the trajectory cannot hold both (read it with builder.as_dataset)"
+                )
+            traj[name] = value
         traj[EPISODE_KEY] = lookup(episode["tfds_id"])
         return traj
 
