@@ -310,3 +310,27 @@ def test_info_reports_the_near_static_share_by_head_tail_and_internal(tmp_path):
     assert "25.6% of frames (head 6.9%, tail 18.8%, internal 0.0%)" in line
     assert "most: 0 (41%), 1 (0%)" in line and "frameskip trim" in line
     assert cache.num_frames == 160
+
+
+def test_score_and_info_say_when_forced_keeps_exceed_a_ratios_budget(tmp_path):
+    from frameskip.testing import write_lerobot_v30_dataset
+
+    rng = np.random.default_rng(0)
+    episodes = []
+    for _ in range(3):
+        actions = rng.normal(size=(100, 4)) * 0.01
+        actions[:, 3] = (np.arange(100) // 3) % 2  # a gripper that moves every 3 steps
+        episodes.append(actions)
+    root = write_lerobot_v30_dataset(
+        tmp_path / "data", episodes, action_names=["x", "y", "z", "gripper"]
+    )
+    out = tmp_path / "cache"
+    args = ["score", str(root), "--ratios", "0.1,0.2,0.9", "--out", str(out)]
+    for run in (CliRunner().invoke(main, args), CliRunner().invoke(main, ["info", str(out)])):
+        assert run.exit_code == 0, run.output
+        lines = [line for line in run.output.splitlines() if "exceed the budget" in line]
+        assert [line.split(":")[0] for line in lines] == ["r=0.1", "r=0.2"], run.output
+        assert lines[0].startswith(
+            "r=0.1: forced keeps exceed the budget in 3 of 3 episodes: 102 frames kept where "
+            "r=0.1 allows 30 (34.0% of the frames"
+        )

@@ -514,6 +514,15 @@ def _print_summary(cache, elapsed: float | None = None) -> None:
             f"{item['max']:.3f}",
         )
     console.print(table)
+    for ratio, over in cache.over_budget().items():
+        console.print(
+            f"r={ratio:g}: forced keeps exceed the budget in {over['episodes']:,} of "
+            f"{cache.num_episodes:,} episodes: {over['kept']:,} frames kept where r={ratio:g} "
+            f"allows {over['budget']:,} ({over['kept'] / max(cache.num_frames, 1):.1%} of the "
+            "frames; a lower ratio keeps no fewer)",
+            soft_wrap=True,
+            highlight=False,
+        )
     failures = m.get("failures", [])
     console.print(f"dataset: {full}", soft_wrap=True, highlight=False)
     console.print(f"cache: {cache.path}", soft_wrap=True, highlight=False)

@@ -435,3 +435,26 @@ def test_caches_of_the_new_selections_verify_and_add_ratios(memory_source, tmp_p
     resave(tmp_path / "c", "ratios/r0.2/offsets", lambda v: np.r_[v[:1], v[1:2] - 1, v[2:]])
     with pytest.raises(CacheError, match="retained frames, which the pruning rule does not"):
         Cache.load(tmp_path / "c", verify="structure")
+
+
+def test_ratios_whose_forced_keeps_exceed_their_budget_are_named(
+    built_cache, memory_source, tmp_path
+):
+    from frameskip.prune import target_counts
+
+    cache = Cache.load(built_cache)
+    over = cache.over_budget()
+    for ratio in cache.ratios:
+        counts = np.diff(np.asarray(cache.retained_global(ratio)[1]))
+        budget = target_counts(np.asarray(cache.lengths), ratio, cache.config.pruning.k_min)
+        if ratio == 1.0 or not (counts > budget).any():
+            assert ratio not in over
+            continue
+        assert over[ratio] == {
+            "episodes": int((counts > budget).sum()),
+            "kept": int(counts.sum()),
+            "budget": int(budget.sum()),
+        }
+    assert over and 1.0 not in over  # this data's forced keeps exceed the smallest ratio's
+    idle = Cache.build(memory_source, config="idle-trim", ratios=[0.1, 0.2], out=tmp_path / "i")
+    assert idle.over_budget() == {}  # the same frames at every ratio: no budget applies

@@ -282,6 +282,32 @@ class Cache:
         arrays = self._ratio_arrays[self.resolve_ratio(ratio)]
         return arrays.frames, arrays.offsets
 
+    def over_budget(self) -> dict[float, dict[str, int]]:
+        """The cached ratios (< 1) at which some episode keeps more frames than the ratio's
+        budget ``K_r = min(T, max(k_min, floor(r T)))``, because its forced keeps (first and
+        last frames, gripper transitions, the largest action changes) or gap filling
+        (``max_gap``) need more: ``{ratio: {"episodes": over it, "kept": frames kept,
+        "budget": frames K_r allows, summed}}``. O(E) per ratio; empty when none, and for a
+        selection that keeps the same frames at every ratio (``idle``: no budget applies)."""
+        pruning = self.config.pruning
+        if SELECTIONS[pruning.selection].exact:
+            return {}
+        lengths, k_min = np.asarray(self.lengths), pruning.k_min
+        out = {}
+        for ratio in self.ratios:
+            if ratio == 1.0:
+                continue
+            counts = np.diff(np.asarray(self._ratio_arrays[ratio].offsets))
+            budget = target_counts(lengths, ratio, k_min)
+            over = counts > budget
+            if over.any():
+                out[ratio] = {
+                    "episodes": int(over.sum()),
+                    "kept": int(counts.sum()),
+                    "budget": int(budget.sum()),
+                }
+        return out
+
     def achieved(self, ratio: float) -> np.ndarray:
         """(E,) float64 achieved ratio |kept| / T per episode."""
         return self._ratio_arrays[self.resolve_ratio(ratio)].achieved
