@@ -519,6 +519,12 @@ def test_damaged_stores_do_not_load(two_cameras, store, tmp_path):
     (copy / POINTER).write_text("gen-../../etc\n")
     with pytest.raises(StoreError, match="CURRENT: holds .* not gen-<32 hex>"):
         FrameStore.load(copy)
+    linked = _writable_copy(store.path, tmp_path / "linked")
+    gen = _generation(linked)
+    (gen / "cameras").rename(tmp_path / "elsewhere")
+    (gen / "cameras").symlink_to(tmp_path / "elsewhere")
+    with pytest.raises(StoreError, match="cameras is a symbolic link .* must not point outside"):
+        FrameStore.load(linked)
 
 
 def test_store_files_are_read_only_and_a_rewrite_after_load_is_refused(

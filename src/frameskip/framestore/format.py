@@ -527,6 +527,11 @@ def _open_generation(root: Path, generation: str, verify: str) -> FrameStore:
     if gen.is_symlink() or not gen.is_dir():
         raise StoreError(f"{gen} is missing or not a directory (a damaged store)")
     manifest = _read_manifest(gen)
+    folder = gen / "cameras"
+    if folder.is_symlink() or not folder.is_dir():
+        raise StoreError(
+            f"{folder} is a symbolic link or not a directory; a store must not point outside itself"
+        )
     files = OpenFiles()
     entries = manifest["files"]
     arrays = {name: _load_array(gen, f"{name}.npy", files, entries) for name in INDEX_ARRAYS}
