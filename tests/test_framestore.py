@@ -650,6 +650,35 @@ def test_materialize_takes_the_dataset_by_repo_id(two_cameras, tmp_path):
         shutil.rmtree(lerobot_home() / repo_id)
 
 
+def torchrun(script, *args) -> list[str]:
+    """The command that runs ``script`` with ``args`` as two gloo ranks on a free port."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    return [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc-per-node=2",
+        f"--master-port={port}",
+        str(script),
+        *map(str, args),
+    ]
+
+
+def python(*args) -> subprocess.Popen:
+    """A Python child (``-c CODE ARGS...`` or ``SCRIPT ARGS...``), its output piped as text."""
+    return subprocess.Popen(
+        [sys.executable, *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+
+
 RANK_BUILD = textwrap.dedent(
     """
     import os, sys
@@ -673,26 +702,11 @@ RANK_BUILD = textwrap.dedent(
 def test_torchrun_build_shards_decoding_and_equals_one_process(
     two_cameras, store, jpeg_store, tmp_path
 ):
-    import socket
-
     root, cache = two_cameras
     script = tmp_path / "build.py"
     script.write_text(RANK_BUILD)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
     out = tmp_path / "sharded"
-    cmd = [
-        sys.executable,
-        "-m",
-        "torch.distributed.run",
-        "--nproc-per-node=2",
-        f"--master-port={port}",
-        str(script),
-        str(cache.path),
-        str(out),
-        str(tmp_path / "report"),
-    ]
+    cmd = torchrun(script, cache.path, out, tmp_path / "report")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
 
     def reported():
@@ -1012,13 +1026,7 @@ def test_loads_beside_alternating_force_rebuilds_never_pair_two_builds(two_camer
     out = tmp_path / "store"
     build_store(cache, 0.2, cameras=[FRONT], codec="jpeg", quality=80, out=out)
     rebuilds = 8
-    proc = subprocess.Popen(
-        [sys.executable, "-c", REBUILDS, str(cache.path), str(out), str(rebuilds), FRONT],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
+    proc = python("-c", REBUILDS, cache.path, out, rebuilds, FRONT)
     loads, mixed, seen = 0, 0, set()
     try:
         while proc.poll() is None:
@@ -1091,13 +1099,7 @@ def test_a_build_killed_at_any_point_leaves_nothing_that_loads(two_cameras, poin
     if point != "decoding":  # a store is there: the build replaces it (--force)
         before = build_store(cache, 0.2, cameras=[FRONT], codec=codec, out=out)
         before = FrameStore.load(out).build_id
-    proc = subprocess.Popen(
-        [sys.executable, "-c", KILLED_AT, point, codec, str(cache.path), str(out), FRONT],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
+    proc = python("-c", KILLED_AT, point, codec, cache.path, out, FRONT)
     try:
         assert proc.stdout.readline().strip() == point, proc.stderr.read()[-3000:]
         os.kill(proc.pid, signal.SIGKILL)
@@ -1132,16 +1134,7 @@ RACE = textwrap.dedent(
 def test_two_concurrent_builds_make_one_store(two_cameras, tmp_path):
     root, cache = two_cameras
     out = tmp_path / "store"
-    procs = [
-        subprocess.Popen(
-            [sys.executable, "-c", RACE, str(cache.path), str(out), FRONT],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env={**os.environ, "OMP_NUM_THREADS": "1"},
-        )
-        for _ in range(2)
-    ]
+    procs = [python("-c", RACE, cache.path, out, FRONT) for _ in range(2)]
     results = [p.communicate(timeout=300) for p in procs]
     assert all(p.returncode == 0 for p in procs), [e[-2000:] for _o, e in results]
     assert sorted(o.strip() for o, _e in results) == ["False", "True"]  # one built, one kept
@@ -1240,32 +1233,10 @@ RANK_KILLED = textwrap.dedent(
 
 @pytest.mark.parametrize("codec", ["raw", "jpeg"])
 def test_a_sharded_build_with_a_rank_killed_leaves_nothing_that_loads(two_cameras, codec, tmp_path):
-    import socket
-
     root, cache = two_cameras
     script, out, pid_file = tmp_path / "build.py", tmp_path / "store", tmp_path / "rank1.pid"
     script.write_text(RANK_KILLED)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "torch.distributed.run",
-            "--nproc-per-node=2",
-            f"--master-port={port}",
-            str(script),
-            str(cache.path),
-            str(out),
-            str(pid_file),
-            codec,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
+    proc = python(*torchrun(script, cache.path, out, pid_file, codec)[1:])
     try:
         deadline = time.monotonic() + 240
         while not pid_file.exists() and proc.poll() is None and time.monotonic() < deadline:
