@@ -135,7 +135,8 @@ def test_tradeoff_command(smoke_run, tmp_path):
     assert labels[0] == "full-frame" and "full@0.2" in labels and "random@0.2" in labels
     full = next(a for a in entry["arms"] if a["label"] == "full@0.2")
     assert full["random_match"] == "random@0.2" and 0.15 < full["achieved"] < 0.3
-    assert full["paired"][-1]["n_seeds"] == 2 and full["first_move_median"] is not None
+    rand = next(a for a in entry["arms"] if a["label"] == "random@0.2")  # runs no test touches
+    assert rand["paired"][-1]["n_seeds"] == 2 and rand["first_move_median"] is not None
     assert {a["label"] for a in data["analysis"]["arms"]} >= {"full@0.2", "random@0.2"}
     assert 0 <= data["analysis"]["near_static"]["share"] < 1
     assert "| full@0.2 |" in res.output and "top-10% share" in res.output
