@@ -5,7 +5,7 @@ SHELL := /bin/bash
 PYTHON ?= $(shell for p in python3.12 $$HOME/.pyenv/versions/3.12*/bin/python3.12 /usr/bin/python3.12 /usr/local/bin/python3.12; do $$p -c 'import sys' >/dev/null 2>&1 && { echo $$p; break; }; done)
 VENV := .venv
 BIN := $(VENV)/bin
-EXTRAS := data,lerobot,vac,report,rlds,torch,docs,dev
+EXTRAS := data,lerobot,vac,report,rlds,torch,slurm,docs,dev
 # The Meta-World harness: its own package (metaworld, gymnasium), installed editable.
 HARNESS := benchmarks/metaworld
 STAMP := $(VENV)/.installed-$(EXTRAS)

@@ -135,3 +135,19 @@ def test_study_table_pairs_by_seed_against_full_frame_and_random():
 
 def test_arm_name():
     assert Arm("avi", 1.0).name == FULL_FRAME and Arm("avi+tpi", 0.25).name == "avi+tpi@0.25"
+
+
+def test_unfinished_runs_are_submitted_through_submitit(tmp_path, monkeypatch):
+    submitit = pytest.importorskip("submitit")
+    import frameskip.ab as ab
+
+    runs = [tmp_path / "runs" / name for name in ("a", "b", "c")]
+    for run in runs:
+        run.mkdir(parents=True)
+    (runs[1] / "result.json").write_text("{}")  # finished: not submitted again
+    ran = []
+    monkeypatch.setattr(ab, "run_one", lambda run: ran.append(run) or {"run": run})
+    jobs = ab.submit_slurm(runs, tmp_path / "jobs", {"timeout_min": 5}, cluster="debug")
+    assert all(isinstance(j, submitit.Job) for j in jobs)
+    assert [j.result()["run"] for j in jobs] == [str(runs[0]), str(runs[2])]
+    assert ran == [str(runs[0]), str(runs[2])]

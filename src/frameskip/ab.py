@@ -351,12 +351,16 @@ def run_local(runs: Sequence[Path], echo=print) -> None:
             )
 
 
-def submit_slurm(runs: Sequence[Path], folder: Path, parameters: dict) -> list[Any]:
+def submit_slurm(
+    runs: Sequence[Path], folder: Path, parameters: dict, cluster: str | None = None
+) -> list[Any]:
     """Submit every unfinished run as one SLURM job through ``submitit`` (its executor's
-    ``update_parameters(**parameters)``, e.g. ``slurm_partition``, ``gpus_per_node``)."""
+    ``update_parameters(**parameters)``, e.g. ``slurm_partition``, ``gpus_per_node``).
+    ``cluster``: submitit's executor kind (None: SLURM where ``sbatch`` exists, else local
+    processes; ``debug`` runs the jobs in this process when their results are read)."""
     import submitit
 
-    executor = submitit.AutoExecutor(folder=str(folder))
+    executor = submitit.AutoExecutor(folder=str(folder), cluster=cluster)
     executor.update_parameters(**parameters)
     pending = [str(r) for r in runs if not is_finished(r)]
     with executor.batch():
