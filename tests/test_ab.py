@@ -151,3 +151,21 @@ def test_unfinished_runs_are_submitted_through_submitit(tmp_path, monkeypatch):
     assert all(isinstance(j, submitit.Job) for j in jobs)
     assert [j.result()["run"] for j in jobs] == [str(runs[0]), str(runs[2])]
     assert ran == [str(runs[0]), str(runs[2])]
+
+
+def test_episode_successes_read_lerobot_evals_own_file(tmp_path):
+    from frameskip.ab import episode_successes
+
+    info = {  # LeRobot 0.6's eval_info.json, as lerobot-eval writes it
+        "per_task": [
+            {"task_group": "a", "task_id": 0, "metrics": {"successes": [True, False]}},
+            {"task_group": "b", "task_id": 0, "metrics": {"successes": [False, True, True]}},
+        ],
+        "per_group": {},
+        "overall": {"pc_success": 60.0},
+    }
+    assert episode_successes(info, tmp_path) == [1.0, 0.0, 0.0, 1.0, 1.0]
+    assert episode_successes({"per_episode": [{"success": True}]}, tmp_path) == [1.0]
+    for bad in ({"overall": {}}, {"per_task": [{"metrics": {}}]}, [], {"per_task": []}):
+        with pytest.raises(ValueError, match=str(tmp_path)):
+            episode_successes(bad, tmp_path)

@@ -121,3 +121,38 @@ def test_ab_end_to_end_held_out_killed_and_resumed(lerobot_v30_real, tmp_path):
     assert len(result["scores"]["loss"]) == 1  # one held-out episode (the last of 8)
     again = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600)
     assert "4 of 4 runs finished before; running 0" in again.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_ab_evaluates_with_lerobot_eval_in_lerobots_metaworld_env(tmp_path):
+    """Two arms x one seed trained two steps, each evaluated by ``lerobot-eval`` in LeRobot's
+    own Meta-World environment (one 4-step episode): the table reads its success."""
+    pytest.importorskip("metaworld")
+    from frameskip.testing import make_metaworld_env_dataset
+
+    data = make_metaworld_env_dataset(tmp_path / "data", n_episodes=4, length=20)
+    out = tmp_path / "study"
+    command = [
+        sys.executable, "-m", "frameskip", "ab", f"--dataset={data}", f"--out={out}",
+        "--preset=random", "--ratios=0.3", "--seeds=1", "--steps=2", "--warmup-steps=1",
+        "--save-freq=1", *SMALL_ACT_FLAGS, "--batch_size=2", "--num_workers=0",
+        "--wandb.enable=false", "--env.type=metaworld", "--env.task=pick-place-v3",
+        "--env.episode_length=4", "--eval.n_episodes=1", "--eval.batch_size=1",
+    ]  # fmt: skip
+    env = {
+        **os.environ,
+        "HF_HUB_OFFLINE": "1",
+        "OMP_NUM_THREADS": "1",
+        "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+        "FRAMESKIP_CACHE_DIR": str(tmp_path / "caches"),
+    }
+    run = subprocess.run(command, capture_output=True, text=True, env=env, timeout=2400)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    assert "success" in run.stdout and "random@0.3" in run.stdout
+    assert "proxy" not in run.stdout  # evaluated in the environment, not on held-out episodes
+    for result in sorted((out / "runs").glob("*/result.json")):
+        scores = json.loads(result.read_text())["scores"]
+        assert list(scores) == ["success"] and len(scores["success"]) == 1
+        info = json.loads((result.parent / "eval" / "eval_info.json").read_text())
+        assert info["per_task"][0]["task_group"] == "pick-place-v3"

@@ -310,14 +310,32 @@ def run_one(run: str | os.PathLike) -> dict:
     return result
 
 
+def episode_successes(info: Any, path: Path) -> list[float]:
+    """Per-episode success (1.0 / 0.0) from ``lerobot-eval``'s ``eval_info.json``: LeRobot
+    0.6's ``per_task`` list (each task's ``metrics.successes``, tasks in the order listed),
+    or an older ``per_episode`` list of ``{"success": ...}``. Raises ValueError naming
+    ``path`` when neither holds an episode."""
+    out: list[float] = []
+    if isinstance(info, dict) and isinstance(info.get("per_task"), list):
+        for task in info["per_task"]:
+            successes = (
+                (task.get("metrics") or {}).get("successes") if isinstance(task, dict) else None
+            )
+            if not isinstance(successes, list):
+                raise ValueError(f"{path}: a per_task entry without metrics.successes")
+            out += [float(bool(s)) for s in successes]
+    elif isinstance(info, dict) and isinstance(info.get("per_episode"), list):
+        out = [float(bool(ep["success"])) for ep in info["per_episode"]]
+    if not out:
+        raise ValueError(f"{path}: no episode in per_task or per_episode")
+    return out
+
+
 def _scores(run: Path, config: dict) -> dict[str, list[float]]:
     """Per-episode scores of an evaluated run (from files it wrote; checked)."""
     if config["evaluation"]["env_args"]:
-        info = json.loads((run / "eval" / "eval_info.json").read_text(encoding="utf-8"))
-        episodes = info.get("per_episode") if isinstance(info, dict) else None
-        if not isinstance(episodes, list) or not episodes:
-            raise ValueError(f"{run / 'eval' / 'eval_info.json'}: no per_episode list")
-        return {SUCCESS: [float(bool(ep["success"])) for ep in episodes]}
+        path = run / "eval" / "eval_info.json"
+        return {SUCCESS: episode_successes(json.loads(path.read_text(encoding="utf-8")), path)}
     held = json.loads((run / "heldout.json").read_text(encoding="utf-8"))
     out = {}
     for key in (LOSS, ACTION_ERROR):

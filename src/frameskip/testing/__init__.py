@@ -5,7 +5,8 @@ except the ``frameskip demo`` command.
 * :mod:`frameskip.testing.trajectories` — the same episodes laid out flat (``make_set``).
 * :mod:`frameskip.testing.datasets` — LeRobot v3.0 / v2.1 and robomimic HDF5 writers, a
   LeRobot dataset with a camera made by the real ``lerobot`` package, and ``SMALL_ACT``:
-  the ``lerobot-train`` flags of a small ACT that trains on it offline.
+  the ``lerobot-train`` flags of a small ACT that trains on it offline;
+  ``make_metaworld_env_dataset``: one with the features of LeRobot's Meta-World environment.
 * :mod:`frameskip.testing.environment` — ``offline_hub_env``: the Hugging Face / LeRobot
   cache variables of an offline run; ``without_modules_env``: a subprocess in which chosen
   packages look uninstalled.
@@ -29,6 +30,7 @@ from frameskip.testing.datasets import (
     STATE_NAMES,
     TASKS,
     make_lerobot_demo_dataset,
+    make_metaworld_env_dataset,
     make_pick_place_trajectories,
     render_top_down,
     write_lerobot_v21_dataset,
@@ -50,6 +52,7 @@ __all__ = [
     "SyntheticSet",
     "assert_same_item",
     "make_lerobot_demo_dataset",
+    "make_metaworld_env_dataset",
     "make_pick_place_trajectories",
     "make_set",
     "render_top_down",

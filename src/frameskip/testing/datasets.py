@@ -354,6 +354,48 @@ def make_lerobot_demo_dataset(
     return root
 
 
+def make_metaworld_env_dataset(
+    root: str | Path, n_episodes: int = 4, length: int = 20, seed: int = 0
+) -> Path:
+    """A LeRobot v3.0 dataset with the features LeRobot's own Meta-World environment gives a
+    policy (``env.type=metaworld``: ``observation.state`` (4,), ``observation.image`` a
+    480 x 480 video, ``action`` (4,)), random content, task ``pick-place-v3``: enough for a
+    policy trained on it to be evaluated by ``lerobot-eval`` in that environment (not to
+    succeed there). Made by the real ``lerobot``; offline."""
+    LeRobotDataset = require(
+        "lerobot.datasets.lerobot_dataset", "lerobot", "make_metaworld_env_dataset"
+    ).LeRobotDataset
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (4,), "names": ["x", "y", "z", "g"]},
+        "observation.image": {
+            "dtype": "video",
+            "shape": (480, 480, 3),
+            "names": ["height", "width", "channels"],
+        },
+        "action": {"dtype": "float32", "shape": (4,), "names": ["dx", "dy", "dz", "gripper"]},
+    }
+    ds = LeRobotDataset.create(
+        repo_id="frameskip/metaworld_env", fps=80, features=features, root=Path(root),
+        robot_type="sawyer", use_videos=True,
+    )  # fmt: skip
+    rng = np.random.default_rng(seed)
+    try:
+        for _ in range(n_episodes):
+            for _ in range(length):
+                ds.add_frame(
+                    {
+                        "observation.state": rng.normal(size=4).astype(np.float32),
+                        "observation.image": rng.integers(0, 256, (480, 480, 3), dtype=np.uint8),
+                        "action": np.clip(rng.normal(size=4), -1, 1).astype(np.float32),
+                        "task": "pick-place-v3",
+                    }
+                )
+            ds.save_episode()
+    finally:
+        ds.finalize()
+    return Path(root)
+
+
 # --------------------------------------------------------------------------- pyarrow writers
 
 
