@@ -264,14 +264,16 @@ def tradeoff_markdown(entries: Sequence[dict], title: str) -> list[str]:
             f"up to {len(e['seeds'])} seeds.** Task-averaged success at step "
             f"{reading['checkpoint']} (mean ± 95% t half-width over seeds) and paired "
             "differences (mean [95% t-interval]) to full-frame, to `random` at a matched "
-            f"ratio (within {MATCH_TOLERANCE:g}) and to `idle-trim`. Cues: AVI, TPI and the "
+            f"ratio (within {MATCH_TOLERANCE:g}) and to `idle-trim`; first move: the median "
+            "over seeds of the median step at which an evaluation episode's first moving "
+            "command came (the wait the policy learned). Cues: AVI, TPI and the "
             "gripper factor; VAC "
             + ("uniform (no camera)" if not e.get("vac") else f"from {e['vac']}")
             + f". Full-frame: {flat}.",
             "",
             "| arm | achieved ratio | success | − full-frame | − random (matched) | − idle-trim "
-            "| MDE vs full-frame | seeds | reading |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| MDE vs full-frame | first move | seeds | reading |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for arm in e["arms"]:
             mean, lo, hi = arm["mean"][-1], arm["lo"][-1], arm["hi"][-1]
@@ -290,6 +292,7 @@ def tradeoff_markdown(entries: Sequence[dict], title: str) -> list[str]:
                 f"{_interval(vs_full)} | {rand_cell} | "
                 f"{_interval(_final(arm, 'paired_idle_trim'))} | "
                 f"{_num(vs_full['mde'] if vs_full else None, '.3f')} | "
+                f"{_num(arm.get('first_move_median'), '.0f')} | "
                 f"{max(arm['n_seeds'] or [0])} | {verdict} |"
             )
         if reading["extend"]:
