@@ -127,7 +127,8 @@ def test_ab_end_to_end_held_out_killed_and_resumed(lerobot_v30_real, tmp_path):
 @pytest.mark.integration
 def test_ab_evaluates_with_lerobot_eval_in_lerobots_metaworld_env(tmp_path):
     """Two arms x one seed trained two steps, each evaluated by ``lerobot-eval`` in LeRobot's
-    own Meta-World environment (one 4-step episode): the table reads its success."""
+    own Meta-World environment (one episode, which that environment runs to its 500-step cap
+    whatever ``--env.episode_length`` says): the table reads its success."""
     pytest.importorskip("metaworld")
     from frameskip.testing import make_metaworld_env_dataset
 
