@@ -334,3 +334,21 @@ def test_score_and_info_say_when_forced_keeps_exceed_a_ratios_budget(tmp_path):
             "r=0.1: forced keeps exceed the budget in 3 of 3 episodes: 102 frames kept where "
             "r=0.1 allows 30 (34.0% of the frames"
         )
+
+
+def test_score_says_the_idle_selection_ignores_the_ratio(tmp_path):
+    from frameskip.cache.build import build_cache
+    from frameskip.sources import MemorySource
+
+    rng = np.random.default_rng(1)
+    moving = np.cumsum(rng.uniform(0.5, 1.0, size=(40, 3)), axis=0)
+    still = np.concatenate([np.repeat(moving[:1], 20, 0), moving, np.repeat(moving[-1:], 20, 0)])
+
+    build_cache(MemorySource([still]), config="idle-trim", ratios=[0.1, 0.2], out=tmp_path / "c")
+    info = CliRunner().invoke(main, ["info", str(tmp_path / "c")])
+    assert info.exit_code == 0, info.output
+    # 21 head frames (the first moving frame repeats the last still one) and 20 tail
+    kept = (80 - 21 - 20) / 80
+    assert (
+        f"keeps the frames that are not near-static ({kept:.3f} of the frames here)" in info.output
+    )

@@ -536,6 +536,16 @@ def _print_summary(cache, elapsed: float | None = None) -> None:
     )
     console.print(_gripper_line(m), soft_wrap=True, highlight=False)
     console.print(_idle_line(cache), soft_wrap=True, highlight=False)
+    if cache.config.pruning.selection == "idle":
+        kept = [a for a in m["achieved"].values() if a["ratio"] < 1.0]
+        if kept:
+            console.print(
+                "idle selection: every ratio below 1 keeps the frames that are not "
+                f"near-static ({kept[0]['frame_weighted']:.3f} of the frames here), whatever "
+                "ratio was asked for",
+                soft_wrap=True,
+                highlight=False,
+            )
     identity = m["dataset"].get("episode_key")
     if identity is not None:
         console.print(
