@@ -153,3 +153,43 @@ def test_a_collection_using_evaluation_seeds_is_refused(tmp_path):
     )
     with pytest.raises(ValueError, match=r"seeds \[1004\].*evaluation seeds \(1000\.\.1009\)"):
         check_seeds_disjoint(bad, cfg)
+
+
+def test_idle_head_and_hold_are_recorded_still_and_labelled():
+    pytest.importorskip("metaworld")
+    from frameskip_metaworld.collect import rollout_expert
+    from frameskip_metaworld.sim import make_env
+
+    env = make_env("pick-place-v3")
+    plain = CollectSpec(tasks=("pick-place-v3",), tail=6)
+    idle = CollectSpec(tasks=("pick-place-v3",), tail=6, idle_head=(7, 7), idle_hold=(9, 9))
+    b = rollout_expert(env, "pick-place-v3", 0, idle, render=False)
+    # the head precedes the expert, the hold follows the release tail
+    assert b.idle_head == [(0, 7)] and b.idle_hold == [(b.length - 9, 9)]
+    assert b.success_step is not None and b.length == b.success_step + 1 + 6 + 9
+    assert np.all(b.actions[:7] == [0.0, 0.0, 0.0, 0.0])  # zero xyz, the gripper as at rest
+    assert np.all(b.actions[-9:] == [0.0, 0.0, 0.0, -1.0])  # still, the gripper open
+    # the specs without idle keep their identity (the key omits unset settings)
+    assert "idle_head" not in plain.key() and idle.key()["idle_hold"] == (9, 9)
+    assert idle.regime == "idle-heavy" and plain.regime == "scripted"
+
+
+@pytest.mark.slow
+@pytest.mark.integration
+def test_a_dataset_with_lerobots_metaworld_env_features(tmp_path, hf_offline):
+    pytest.importorskip("metaworld")
+    from frameskip_metaworld.collect import write_lerobot_env_dataset
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.envs.configs import MetaworldEnv
+
+    root = write_lerobot_env_dataset(tmp_path / "ds", task="pick-place-v3", demos=1)
+    ds = LeRobotDataset("frameskip/metaworld_lerobot_env", root=root)
+    env = MetaworldEnv(task="pick-place-v3")
+    shapes = {env.features_map[k]: tuple(f.shape) for k, f in env.features.items()}
+    for key, shape in shapes.items():
+        feature = ds.meta.features[key]["shape"]
+        assert tuple(feature) == shape, key
+    item = ds[0]
+    assert item["observation.image"].shape == (3, 480, 480) and item["task"] == "pick-place-v3"
+    with pytest.raises(FileExistsError):
+        write_lerobot_env_dataset(root, demos=1)

@@ -646,3 +646,22 @@ def tradeoff_cmd(config_name, out, json_dir, seeds, plot, beside):
         plot_tradeoff(panels, plot)
         console.print(f"success against retention plotted to {plot}", style="dim")
     console.print(f"JSON in {target / 'tradeoff.json'}", style="dim")
+
+
+@bench.command("lerobot-env-data")
+@click.argument("out", type=click.Path(file_okay=False))
+@click.option("--task", default="pick-place-v3", show_default=True, help="Meta-World v3 task.")
+@click.option("--demos", type=click.IntRange(1), default=10, show_default=True)
+@click.option("--seed", type=click.IntRange(0), default=0, show_default=True)
+def lerobot_env_data_cmd(out, task, demos, seed):
+    """Record scripted-expert demonstrations with the features of LeRobot's own Meta-World
+    environment (agent_pos state, 480 px corner2 camera), for `frameskip ab --env.type=metaworld`
+    or `lerobot-train` + `lerobot-eval`."""
+    from frameskip_metaworld.collect import write_lerobot_env_dataset
+
+    _quiet_logs()
+    start = time.perf_counter()
+    path = write_lerobot_env_dataset(out, task=task, demos=demos, seed=seed)
+    console.print(
+        f"{demos} demonstrations of {task} in {path} ({time.perf_counter() - start:.0f} s)"
+    )

@@ -570,6 +570,69 @@ def make_metaworld_demo_dataset(
     return collect(spec, root)
 
 
+LEROBOT_ENV_SIZE = 480
+"""The camera size of LeRobot's own Meta-World environment (``env.type=metaworld``)."""
+
+
+def write_lerobot_env_dataset(
+    root: str | Path, *, task: str = "pick-place-v3", demos: int = 10, seed: int = 0
+) -> Path:
+    """Scripted-expert demonstrations of ``task`` as a LeRobot v3.0 dataset whose features are
+    those LeRobot's own Meta-World environment gives a policy: ``observation.state`` = the
+    first 4 entries of the observation (its ``agent_pos``), ``observation.image`` = the
+    ``corner2`` camera at 480 x 480, upright (as that environment flips it), ``action``
+    (4,); the task text is the task's name, as that environment's. A policy trained on it
+    can be evaluated by ``lerobot-eval --env.type=metaworld --env.task=TASK``. Attempts that
+    fail are skipped (seeds ``seed``, ``seed + 1``, ...); ``root`` must not exist."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = Path(root)
+    if root.exists():
+        raise FileExistsError(f"{root} already exists; choose a new dataset directory")
+    ensure_gl_backend()
+    spec = CollectSpec(tasks=(task,), demos_per_task=demos, seed=seed)
+    size = LEROBOT_ENV_SIZE
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (4,), "names": list(STATE_NAMES[:4])},
+        "observation.image": {
+            "dtype": "video",
+            "shape": (size, size, 3),
+            "names": ["height", "width", "channels"],
+        },
+        "action": {"dtype": "float32", "shape": (4,), "names": list(ACTION_NAMES)},
+    }
+    dataset = LeRobotDataset.create(
+        repo_id="frameskip/metaworld_lerobot_env", fps=spec.fps, features=features, root=root,
+        robot_type="sawyer", use_videos=True,
+    )  # fmt: skip
+    env = make_env(task, render=True, image_size=size, camera=spec.camera)
+    kept = 0
+    try:
+        for variant in spec.seed_range:
+            if kept == demos:
+                break
+            demo = rollout_expert(env, task, variant, spec, render=True)
+            if demo.success_step is None:
+                continue
+            for t in range(demo.length):
+                dataset.add_frame(
+                    {
+                        "observation.state": demo.states[t][:4],
+                        "observation.image": demo.images[t],
+                        "action": demo.actions[t],
+                        "task": task,
+                    }
+                )
+            dataset.save_episode()
+            kept += 1
+    finally:
+        dataset.finalize()
+        close_env(env)
+    if kept < demos:
+        raise RuntimeError(f"{task}: {kept} of {demos} demonstrations succeeded")
+    return root
+
+
 def _write_episode(dataset, demo: Demo, cam: str | None, episode_index: int) -> dict:
     text = task_text(demo.task)
     for t in range(demo.length):
