@@ -148,6 +148,10 @@ def test_reading_refutes_a_flat_loss_and_asks_to_extend_open_comparisons():
     (entry,) = build_tradeoff(cfg, noisy, reps=200)
     extend = {(x["arm"], x["against"]) for x in entry["reading"]["extend"]}
     assert ("random@0.3", "full-frame") in extend
+    # while the design's first seeds are not all in, nothing is extended yet
+    partial = {k: v for k, v in noisy.items() if not k.endswith("seed3")}
+    (entry,) = build_tradeoff(cfg, partial, reps=200)
+    assert entry["reading"]["extend"] == [] and not entry["reading"]["complete"]
 
 
 def test_an_arm_without_runs_is_pending():

@@ -174,8 +174,9 @@ def tradeoff_reading(entry: dict) -> dict:
     * *refuted* for an arm if full-frame has plateaued and the arm's upper t bound against
       full-frame is below :data:`REFUTE_BOUND` at the last two checkpoints;
     * otherwise *inconclusive* (*pending* while the arm has no finished run);
-    * ``extend``: comparisons (arm, baseline) at the final checkpoint whose 95% t-interval
-      includes 0 and whose MDE exceeds :data:`MDE_TARGET`, to be run to :data:`EXTEND_SEEDS`.
+    * ``extend``: comparisons (arm, baseline) at the final checkpoint, with the design's
+      seeds in, whose 95% t-interval includes 0 and whose MDE exceeds :data:`MDE_TARGET`, to
+      be run to :data:`EXTEND_SEEDS`.
     """
     arms = entry["arms"]
     marks = entry["checkpoints"]
@@ -185,6 +186,7 @@ def tradeoff_reading(entry: dict) -> dict:
         gain = float(base["mean"][-1] - base["mean"][-2])
         plateau = {"gain": gain, "threshold": PLATEAU_GAIN, "plateaued": gain < PLATEAU_GAIN}
     per_arm, extend = {}, []
+    n_design = len(entry["seeds"])
     for arm in arms:
         if arm is base:
             continue
@@ -218,10 +220,9 @@ def tradeoff_reading(entry: dict) -> dict:
                 and p["t_lo"] <= 0 <= p["t_hi"]
                 and p["mde"] is not None
                 and p["mde"] > MDE_TARGET
-                and p["n_seeds"] < EXTEND_SEEDS
+                and n_design <= p["n_seeds"] < EXTEND_SEEDS  # once the first seeds are in
             ):
                 extend.append({"arm": arm["label"], "against": name, "mde": p["mde"]})
-    n_design = len(entry["seeds"])
     complete = all(a["n_seeds"] and min(a["n_seeds"]) == n_design for a in arms)
     return {
         "plateau": plateau,
