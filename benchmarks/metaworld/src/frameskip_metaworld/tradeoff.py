@@ -33,6 +33,8 @@ from frameskip_metaworld.tables import (
     seed_interval,
 )
 
+RATIO_TICKS = (0.05, 0.1, 0.2, 0.3, 0.5, 1.0)
+"""The retention ratios marked on the figure's (log) axis."""
 MATCH_TOLERANCE = 0.05
 """Two selections are compared only when their achieved ratios differ by at most this."""
 RANDOM = "random"
@@ -366,6 +368,9 @@ def plot_tradeoff(panels: Sequence[tuple[str, dict]], path: str | Path) -> Path:
                 )
         for ax in (top, bottom):
             ax.set_xscale("log")
+            ax.set_xlim(0.04, 1.15)
+            ax.set_xticks(RATIO_TICKS, [f"{t:g}" for t in RATIO_TICKS])
+            ax.minorticks_off()
             ax.set_xlabel("achieved retention ratio (log)")
             ax.grid(alpha=0.3)
         bottom.axhline(0.0, color="black", lw=0.8)
