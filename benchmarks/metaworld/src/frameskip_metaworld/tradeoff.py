@@ -274,9 +274,13 @@ def tradeoff_markdown(entries: Sequence[dict], title: str) -> list[str]:
             + ("uniform (no camera)" if not e.get("vac") else f"from {e['vac']}")
             + f". Full-frame: {flat}.",
             "",
-            "| arm | achieved ratio | success | − full-frame | − random (matched) | − idle-trim "
-            "| MDE vs full-frame | first move | seeds | reading |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "| arm | achieved ratio | success | first move | seeds | reading |",
+            "|---|---|---|---|---|---|",
+        ]
+        differences = [
+            "",
+            "| arm | − full-frame | − random (matched) | − idle-trim | MDE vs full-frame |",
+            "|---|---|---|---|---|",
         ]
         for arm in e["arms"]:
             mean, lo, hi = arm["mean"][-1], arm["lo"][-1], arm["hi"][-1]
@@ -292,12 +296,16 @@ def tradeoff_markdown(entries: Sequence[dict], title: str) -> list[str]:
             rand_cell = _interval(rand) + (f" ({arm['random_match']})" if rand else "")
             lines.append(
                 f"| {arm['label']} | {_num(arm['achieved'], '.3f')} | {success} | "
-                f"{_interval(vs_full)} | {rand_cell} | "
-                f"{_interval(_final(arm, 'paired_idle_trim'))} | "
-                f"{_num(vs_full['mde'] if vs_full else None, '.3f')} | "
                 f"{_num(arm.get('first_move_median'), '.0f')} | "
                 f"{max(arm['n_seeds'] or [0])} | {verdict} |"
             )
+            if vs_full is not None or arm["variant"] != FULL_FRAME:
+                differences.append(
+                    f"| {arm['label']} | {_interval(vs_full)} | {rand_cell} | "
+                    f"{_interval(_final(arm, 'paired_idle_trim'))} | "
+                    f"{_num(vs_full['mde'] if vs_full else None, '.3f')} |"
+                )
+        lines += differences
         if reading["extend"]:
             lines += [
                 "",
