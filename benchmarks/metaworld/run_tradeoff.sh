@@ -34,9 +34,12 @@ from pathlib import Path
 from frameskip_metaworld.config import get_config
 from frameskip_metaworld.runner import run_file_name
 cfg, out, published = get_config(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3])
+# D1 shares OUT with the converged study: the runs published there are not copied again
+# (D4's runs have the same names but their own OUT, and are all published)
+shared = Path("docs/results/converged/runs") if cfg.name == "tradeoff" else None
 for spec in cfg.runs():
     src = out / "runs" / run_file_name(spec, cfg)
-    if src.is_file() and not (Path("docs/results/converged/runs") / src.name).is_file():
+    if src.is_file() and not (shared and (shared / src.name).is_file()):
         shutil.copy2(src, published / src.name)
 PY
 }
