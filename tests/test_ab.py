@@ -169,3 +169,16 @@ def test_episode_successes_read_lerobot_evals_own_file(tmp_path):
     for bad in ({"overall": {}}, {"per_task": [{"metrics": {}}]}, [], {"per_task": []}):
         with pytest.raises(ValueError, match=str(tmp_path)):
             episode_successes(bad, tmp_path)
+
+
+def test_accelerate_launches_the_training_module_with_the_users_arguments(tmp_path):
+    study = _study(tmp_path, accelerate="--multi_gpu --num_processes=4")
+    run = study.runs()[0]
+    command = train_command(run, read_config(run))
+    launch = [sys.executable, "-m", "accelerate.commands.launch"]
+    head = [*launch, "--multi_gpu", "--num_processes=4", "-m", "frameskip.training.lerobot_train"]
+    assert command[:7] == head
+    assert "--frameskip.ratio=1.0" in command and "--seed=0" in command
+    # the same view and seed as without accelerate: only the launcher differs
+    plain = train_command(run, {**read_config(run), "accelerate": None})
+    assert command[7:] == plain[3:]

@@ -204,7 +204,9 @@ def _trained_to(run: Path, step_name: str) -> bool:
 def _python_module(module: str, accelerate: str | None) -> list[str]:
     if accelerate is None:
         return [sys.executable, "-m", module]
-    return ["accelerate", "launch", *shlex.split(accelerate), "-m", module]
+    # accelerate's launcher from this interpreter (its `accelerate` script may not be on PATH)
+    launch = [sys.executable, "-m", "accelerate.commands.launch"]
+    return [*launch, *shlex.split(accelerate), "-m", module]
 
 
 def train_command(run: Path, config: dict) -> list[str]:
