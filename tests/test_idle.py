@@ -151,3 +151,13 @@ def test_the_stored_change_gives_the_same_frames_and_a_summary_ranks_episodes():
     assert s["share"] == pytest.approx(16 / 115)  # 11 head (t=10 repeats t=9) + 5 tail
     assert s["head"] == pytest.approx(11 / 115) and s["tail"] == pytest.approx(5 / 115)
     assert [e["episode_index"] for e in s["episodes"]] == [3]
+
+
+def test_mask_runs_break_at_trajectory_borders():
+    from frameskip.idle import mask_runs
+
+    seg = Segments.from_lengths([4, 3])
+    mask = np.array([True, False, True, True, True, True, False])  # 2 | 3 touch in the layout
+    starts, run_id, length = mask_runs(mask, seg)
+    assert starts.tolist() == [0, 2, 4] and length.tolist() == [1, 2, 2]
+    assert run_id[mask].tolist() == [0, 1, 1, 2, 2]

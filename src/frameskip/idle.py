@@ -126,23 +126,33 @@ def idle_frames(
     if int(min_run) != min_run or min_run < 1:
         raise ValueError(f"idle min_run must be an integer >= 1, got {min_run}")
     motion = np.asarray(motion, dtype=np.float64)
-    n = segments.n_frames
     p95 = segment_percentile(motion, segments, PERCENTILE)
     thresholds = threshold * p95
     still = motion <= segments.per_frame(thresholds)
-    # runs of consecutive still frames within a trajectory
-    at_start = np.zeros(n, dtype=bool)
-    at_start[segments.starts] = True
-    starts = still & (~np.r_[False, still[:-1]] | at_start)
-    run_id = np.cumsum(starts) - 1
-    run_len = np.bincount(run_id[still], minlength=int(starts.sum()))
+    starts, run_id, run_len = mask_runs(still, segments)
     # a run counts from min_run frames, or when it spans its whole (shorter) trajectory
-    run_seg = segments.seg[np.flatnonzero(starts)]
+    run_seg = segments.seg[starts]
     needed = np.minimum(int(min_run), segments.lengths[run_seg])
     mask = still.copy()
     mask[still] = (run_len >= needed)[run_id[still]]
     head, tail, internal, internal_runs = _classify(mask, segments)
     return IdleFrames(mask, motion, thresholds, head, tail, internal, internal_runs)
+
+
+def mask_runs(mask: np.ndarray, segments: Segments) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Runs of consecutive true frames of ``mask`` (N,), never crossing a trajectory.
+
+    Returns ``(starts, run_id, length)``: (R,) int64 the flat position of each run's first
+    frame, (N,) int64 each frame's run (meaningful where ``mask`` holds), (R,) int64 each
+    run's length in frames.
+    """
+    at_start = np.zeros(mask.size, dtype=bool)
+    at_start[segments.starts] = True
+    first = mask & (~np.r_[False, mask[:-1]] | at_start)
+    run_id = np.cumsum(first) - 1
+    starts = np.flatnonzero(first)
+    length = np.bincount(run_id[mask], minlength=starts.size).astype(np.int64)
+    return starts, run_id, length
 
 
 def segment_percentile(values: np.ndarray, segments: Segments, q: float) -> np.ndarray:
@@ -179,9 +189,8 @@ def _classify(mask: np.ndarray, segments: Segments) -> tuple[np.ndarray, ...]:
     tail = np.where(none, 0, segments.offsets[1:] - 1 - last_move)
     total = segments.count(mask)
     internal = total - head - tail
-    run_start = mask & ~np.r_[False, mask[:-1]]
-    run_start[segments.starts] = mask[segments.starts]
-    runs = segments.count(run_start)
+    starts, _, _ = mask_runs(mask, segments)
+    runs = np.bincount(segments.seg[starts], minlength=e).astype(np.int64)
     internal_runs = runs - (head > 0) - ((tail > 0) & ~none)
     return head, tail, internal, internal_runs
 

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from frameskip.config import PruningConfig
-from frameskip.idle import IdleFrames, idle_frames, motion_signal
+from frameskip.idle import IdleFrames, idle_frames, mask_runs, motion_signal
 from frameskip.segments import Segments
 
 TRIM_FILE = "meta/frameskip_trim.json"
@@ -163,17 +163,12 @@ def plan_trim(
 def _middle_of_long_runs(mask: np.ndarray, segments: Segments, limit: int) -> np.ndarray:
     """(N,) bool: the frames of runs of ``mask`` longer than ``limit`` beyond their first
     ``limit // 2`` and last ``limit - limit // 2`` frames (runs never cross episodes)."""
-    n = mask.size
-    at_start = np.zeros(n, dtype=bool)
-    at_start[segments.starts] = True
-    starts = mask & (~np.r_[False, mask[:-1]] | at_start)
-    run = np.cumsum(starts) - 1
-    if not starts.any():
-        return np.zeros(n, dtype=bool)
-    first = np.flatnonzero(starts)
-    length = np.bincount(run[mask], minlength=first.size)
-    pos = np.arange(n) - first[np.maximum(run, 0)]
-    run_len = length[np.maximum(run, 0)]
+    starts, run, length = mask_runs(mask, segments)
+    if starts.size == 0:
+        return np.zeros(mask.size, dtype=bool)
+    run = np.maximum(run, 0)
+    pos = np.arange(mask.size) - starts[run]
+    run_len = length[run]
     lead = limit // 2
     return mask & (run_len > limit) & (pos >= lead) & (pos < run_len - (limit - lead))
 
