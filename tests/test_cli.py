@@ -352,3 +352,16 @@ def test_score_says_the_idle_selection_ignores_the_ratio(tmp_path):
     assert (
         f"keeps the frames that are not near-static ({kept:.3f} of the frames here)" in info.output
     )
+
+
+def test_the_near_static_share_of_a_very_large_cache_is_left_to_trim(tmp_path, monkeypatch):
+    from frameskip import Cache
+    from frameskip import cli as cli_module
+    from frameskip.sources import MemorySource
+
+    rng = np.random.default_rng(2)
+    Cache.build(MemorySource([rng.normal(size=(30, 3))]), ratios=[0.2], out=tmp_path / "c")
+    monkeypatch.setattr(cli_module, "IDLE_SUMMARY_FRAMES", 29)
+    info = CliRunner().invoke(main, ["info", str(tmp_path / "c")])
+    assert info.exit_code == 0, info.output
+    assert "near-static share: not computed for 30 frames (over 29)" in info.output

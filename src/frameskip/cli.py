@@ -571,6 +571,11 @@ def _print_summary(cache, elapsed: float | None = None) -> None:
             )
 
 
+IDLE_SUMMARY_FRAMES = 10_000_000
+"""``info`` / ``score`` compute the near-static share of caches up to this many frames (it
+reads and sorts every frame's stored action change); larger ones point to ``trim --dry-run``."""
+
+
 def _idle_line(cache) -> str:
     """The near-static share of the cached dataset, from its stored action change (the
     ``idle-trim`` preset's criterion with the ``change`` signal)."""
@@ -578,6 +583,11 @@ def _idle_line(cache) -> str:
     from frameskip.report.stats import cache_idle
 
     p = cache.config.pruning
+    if cache.num_frames > IDLE_SUMMARY_FRAMES:
+        return (
+            f"near-static share: not computed for {cache.num_frames:,} frames (over "
+            f"{IDLE_SUMMARY_FRAMES:,}); `frameskip trim DATASET --dry-run` gives it"
+        )
     s = idle_summary(*cache_idle(cache))
     worst = ", ".join(f"{e['episode_index']} ({e['share']:.0%})" for e in s["episodes"])
     return (
