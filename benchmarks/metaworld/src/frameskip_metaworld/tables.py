@@ -327,18 +327,28 @@ def continuation_check(cfg: BenchConfig, index: dict[str, dict], steps: int) -> 
     return {"step": first, "arms": arms} if arms else None
 
 
-def _curve_arm(cfg: BenchConfig, index, variant, warmup, steps, seeds, marks) -> dict:
-    """One arm's curve: mean and t-interval per checkpoint, its exposure, and (``_by_step``,
-    dropped later) the (tasks, episodes) success array per checkpoint and seed."""
-    tasks = list(cfg.collect.tasks)
-    specs = [RunSpec.make(variant, cfg.pruned_ratio, warmup, steps, s) for s in seeds]
-    runs = [index[s.run_id] for s in specs if s.run_id in index]
+def arm_runs(index: dict, variant: str, ratio: float, warmup: int, steps: int, seeds) -> list:
+    """The finished runs of one (variant, ratio, warmup, steps) arm, in seed order."""
+    specs = [RunSpec.make(variant, ratio, warmup, steps, s) for s in seeds]
+    return [index[s.run_id] for s in specs if s.run_id in index]
+
+
+def success_by_step(runs: Sequence[dict], tasks: Sequence[str], marks) -> dict:
+    """checkpoint -> training seed -> (tasks, episodes) bool success of ``runs``."""
     by_step: dict[int, dict[int, np.ndarray]] = {m: {} for m in marks}
     for run in runs:
         for c in _checkpoints_of(run):
             if int(c["step"]) in by_step:
                 arr = np.array([c["episodes"][t]["success"] for t in tasks], dtype=bool)
                 by_step[int(c["step"])][int(run["spec"]["seed"])] = arr
+    return by_step
+
+
+def _curve_arm(cfg: BenchConfig, index, variant, warmup, steps, seeds, marks) -> dict:
+    """One arm's curve: mean and t-interval per checkpoint, its exposure, and (``_by_step``,
+    dropped later) the (tasks, episodes) success array per checkpoint and seed."""
+    runs = arm_runs(index, variant, cfg.pruned_ratio, warmup, steps, seeds)
+    by_step = success_by_step(runs, list(cfg.collect.tasks), marks)
     stats = [seed_interval([a.mean() for a in by_step[m].values()]) for m in marks]
     return {
         "seeds": sorted({int(r["spec"]["seed"]) for r in runs}),

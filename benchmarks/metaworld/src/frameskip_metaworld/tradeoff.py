@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from frameskip_metaworld.config import FULL_FRAME, IDLE_TRIM, BenchConfig, RunSpec
+from frameskip_metaworld.config import FULL_FRAME, IDLE_TRIM, BenchConfig
 from frameskip_metaworld.tables import (
     MDE_TARGET,
     PLATEAU_GAIN,
@@ -29,8 +29,10 @@ from frameskip_metaworld.tables import (
     _brief,
     _checkpoints_of,
     _lies_above_zero,
+    arm_runs,
     paired_delta,
     seed_interval,
+    success_by_step,
 )
 
 RATIO_TICKS = (0.05, 0.1, 0.2, 0.3, 0.5, 1.0)
@@ -76,15 +78,10 @@ def _achieved(runs: Sequence[dict]) -> float | None:
 def _arm(cfg: BenchConfig, index: dict, variant: str, ratio: float, steps: int, marks) -> dict:
     tasks = list(cfg.collect.tasks)
     warmup = cfg.warmup_steps(steps)
-    specs = [RunSpec.make(variant, ratio, warmup, steps, s) for s in cfg.seeds_for(steps)]
-    runs = [index[s.run_id] for s in specs if s.run_id in index]
-    by_step: dict[int, dict[int, np.ndarray]] = {m: {} for m in marks}
+    runs = arm_runs(index, variant, ratio, warmup, steps, cfg.seeds_for(steps))
+    by_step = success_by_step(runs, tasks, marks)
     first_move: list[float] = []
     for run in runs:
-        for c in _checkpoints_of(run):
-            if int(c["step"]) in by_step:
-                arr = np.array([c["episodes"][t]["success"] for t in tasks], dtype=bool)
-                by_step[int(c["step"])][int(run["spec"]["seed"])] = arr
         final = _checkpoints_of(run)[-1]["episodes"]
         moves = [m for t in tasks for m in final[t].get("first_move", [])]
         if moves:
