@@ -10,7 +10,7 @@ EXTRAS := data,lerobot,vac,report,rlds,torch,slurm,docs,dev
 HARNESS := benchmarks/metaworld
 STAMP := $(VENV)/.installed-$(EXTRAS)
 
-.PHONY: setup system-deps demo test test-fast lint format docs bench clean
+.PHONY: setup system-deps demo test test-fast lint format docs bench bench-all clean
 
 $(STAMP): pyproject.toml $(HARNESS)/pyproject.toml
 	@test -n "$(PYTHON)" || { echo "error: Python 3.12 not found (set PYTHON=/path/to/python3.12)"; exit 1; }
@@ -58,9 +58,13 @@ format: setup
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
-bench: setup
+bench: setup  ## the method core and the cache build, a minute
 	$(BIN)/python benchmarks/bench_core.py
 	$(BIN)/python benchmarks/bench_cache.py
+
+# Every benchmark once (about 15 minutes on 2 cores), outputs and loads under bench-logs/.
+bench-all: setup
+	PYTHON=$(BIN)/python benchmarks/run_all.sh
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache build site src/*.egg-info

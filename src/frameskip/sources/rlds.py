@@ -11,12 +11,13 @@ Reading: TensorFlow Datasets interprets the directory (feature spec, splits, sha
 the records are read in Python, both TFRecord checksums (CRC-32C) verified, parsed with
 TFDS's ``tf.train.Example`` protobuf, and only the requested keys are converted, so images
 are never decoded for actions. Measured (``benchmarks/bench_rlds.py``, figures in
-``docs/guide/performance.md``): 1.0 - 2.3x as fast as TFDS's TensorFlow parser over the
-same keys in a tf.data map over three runs under load, and 1.04x in the last one, so this
-framing reader does not reliably beat the library; it is kept because it gives each
-record's byte offset (the frame reader then reads one episode without scanning its shard)
-and loads no TensorFlow. Against iterating ``builder.as_dataset`` step by step it was
-51 - 143x as fast. Needs the ``rlds`` extra.
+``docs/guide/performance.md``): 1.9x and 3.2x as fast as TFDS's TensorFlow parser over the
+same keys in a tf.data map on an idle 2-core machine, but only 1.0 - 2.3x (1.04x once) in
+earlier runs under load, so how much this framing reader beats the library depends on the
+machine; it is kept because it gives each record's byte offset (the frame reader then
+reads one episode without scanning its shard) and loads no TensorFlow. Against iterating
+``builder.as_dataset`` step by step it was 99x as fast (51 - 143x under load). Needs the
+``rlds`` extra.
 
 Keys are ``/``-separated paths into the feature spec: the action key defaults to
 ``steps/action``; several keys separated by commas are concatenated (e.g. RT-1's
