@@ -8,14 +8,17 @@ import pytest
 
 from frameskip.ab import (
     FULL_FRAME,
+    MATCH_TOLERANCE,
     Arm,
     Study,
+    control_for,
     default_held_out,
     default_warmup,
     digest,
     eval_command,
     plan_arms,
     read_config,
+    selection_ratios,
     study_table,
     table_lines,
     train_command,
@@ -50,6 +53,84 @@ def test_plan_arms():
         plan_arms(["nope"], [0.2])
     with pytest.raises(ValueError, match=r"must be in \(0, 1\).*got 1.0"):
         plan_arms(["avi"], [1.0])
+
+
+def test_a_preset_that_keeps_another_share_gets_random_at_that_share():
+    shares = {("idle-trim", 0.2): 0.612, ("full", 0.2): 0.23, ("full", 0.5): 0.5}
+    arms = plan_arms(["idle-trim", "full"], [0.2, 0.5], achieved=shares)
+    names = [a.name for a in arms]
+    assert names == [
+        FULL_FRAME,
+        "idle-trim@0.2",
+        "full@0.2",
+        "random@0.2",
+        "random@0.61",  # idle-trim's matched control; full@0.2 is within 0.05 of random@0.2
+        "idle-trim@0.5",
+        "full@0.5",
+        "random@0.5",
+    ]
+    by_name = {a.name: a for a in arms}
+    assert control_for(by_name["idle-trim@0.2"], arms).name == "random@0.61"
+    assert control_for(by_name["full@0.2"], arms).name == "random@0.2"
+    # idle-trim@0.5 keeps 0.612 too (no share given for it: taken as its ratio, 0.5)
+    assert control_for(by_name["idle-trim@0.5"], arms).name == "random@0.5"
+    assert control_for(by_name["random@0.2"], arms) is None
+    assert control_for(by_name[FULL_FRAME], arms) is None
+    # a share within the tolerance of 1.0 is read against full-frame; --no-random: none added
+    near_all = plan_arms(["idle-trim"], [0.2], achieved={("idle-trim", 0.2): 0.97})
+    assert [a.name for a in near_all] == [FULL_FRAME, "idle-trim@0.2", "random@0.2"]
+    assert control_for(near_all[1], near_all).name == FULL_FRAME
+    alone = plan_arms(["idle-trim"], [0.2], random=False, achieved={("idle-trim", 0.2): 0.6})
+    assert [a.name for a in alone] == [FULL_FRAME, "idle-trim@0.2"]
+    assert control_for(alone[1], alone) is None
+    # the measured share is not part of the arm's identity (run digests are unchanged)
+    assert Arm("full", 0.2, 0.23) == Arm("full", 0.2) and MATCH_TOLERANCE == 0.05
+
+
+def test_the_table_reads_a_preset_against_its_matched_random_arm():
+    rng = np.random.default_rng(1)
+    arms = plan_arms(["idle-trim"], [0.2], achieved={("idle-trim", 0.2): 0.61})
+    results = []
+    for seed in range(4):
+        base = rng.random(20)
+        shifts = {FULL_FRAME: 0.0, "idle-trim@0.2": 0.3, "random@0.2": 0.0, "random@0.61": 0.1}
+        for arm, shift in shifts.items():
+            results.append({"arm": arm, "seed": seed, "scores": {"success": list(base + shift)}})
+    table = study_table(arms, results, reps=200)
+    rows = {r["arm"]: r for r in table["metrics"]["success"]["rows"]}
+    trim = rows["idle-trim@0.2"]
+    assert trim["achieved"] == 0.61 and trim["control"] == "random@0.61"
+    assert trim["vs_random"]["mean"] == pytest.approx(0.2)  # 0.3 - 0.1, not 0.3 - 0.0
+    text = "\n".join(table_lines(table, proxy=False))
+    assert "vs random@0.61 +0.200" in text and "0.610" in text
+    unmatched = plan_arms(["idle-trim"], [0.2], random=False, achieved={("idle-trim", 0.2): 0.61})
+    table = study_table(unmatched, [r for r in results if r["arm"] != "random@0.61"], reps=200)
+    text = "\n".join(table_lines(table, proxy=False))
+    assert "vs random: none within 0.05 of its share" in text
+
+
+def test_selection_ratios_measures_each_presets_share_on_the_training_episodes(tmp_path):
+    from frameskip.cache import Cache
+    from frameskip.testing.datasets import make_pick_place_trajectories, write_lerobot_v30_dataset
+
+    trajectories = make_pick_place_trajectories(n_episodes=5, seed=3)
+    for traj in trajectories:  # an operator who waits 60 frames before and after the task
+        for key in ("actions", "state", "phase"):
+            x = traj[key]
+            traj[key] = np.concatenate([np.repeat(x[:1], 60, 0), x, np.repeat(x[-1:], 60, 0)])
+    folder = write_lerobot_v30_dataset(tmp_path / "data", trajectories)
+    shares = selection_ratios(
+        folder, ["idle-trim", "random", "full"], [0.2], [0, 1, 2, 3], tmp_path / "sel"
+    )
+    assert set(shares) == {("idle-trim", 0.2), ("full", 0.2)}  # random keeps its ratio
+    trim = Cache.load(tmp_path / "sel" / "idle-trim")
+    assert trim.num_episodes == 4  # the held-out episode is not scored
+    kept = trim.view(0.2).offsets[-1] / trim.lengths.sum()
+    assert shares[("idle-trim", 0.2)] == pytest.approx(kept)
+    idle = 120 * 4 / trim.lengths.sum()
+    assert 1 - idle - 0.1 < shares[("idle-trim", 0.2)] < 1 - idle + 0.1  # the waits are cut
+    assert abs(shares[("idle-trim", 0.2)] - 0.2) > MATCH_TOLERANCE
+    assert shares[("full", 0.2)] >= 0.2 - 0.01
 
 
 def test_runs_are_named_by_their_config_digest(tmp_path):

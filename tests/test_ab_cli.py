@@ -41,6 +41,39 @@ def test_split_args_routes_flags():
         _split_args(["--eval.n_episodes=5"])
 
 
+def test_a_preset_keeping_another_share_is_planned_with_its_matched_random_arm(tmp_path):
+    """idle-trim on data with long waits keeps far more than --ratios: `ab` scores the
+    training episodes first, says what it keeps and adds random at that share."""
+    import numpy as np
+    from click.testing import CliRunner
+
+    from frameskip.cli import main
+    from frameskip.testing.datasets import make_pick_place_trajectories, write_lerobot_v30_dataset
+
+    trajectories = make_pick_place_trajectories(n_episodes=6, seed=2)
+    for traj in trajectories:
+        for key in ("actions", "state", "phase"):
+            x = traj[key]
+            traj[key] = np.concatenate([np.repeat(x[:1], 50, 0), x, np.repeat(x[-1:], 50, 0)])
+    folder = write_lerobot_v30_dataset(tmp_path / "data", trajectories)
+    out = tmp_path / "study"
+    args = ["ab", f"--dataset={folder}", f"--out={out}", "--preset=idle-trim", "--ratios=0.2"]
+    result = CliRunner().invoke(main, [*args, "--seeds=1", "--steps=10", "--print-jobs"])
+    assert result.exit_code == 0, result.output
+    said = [line for line in result.output.splitlines() if "keeps" in line]
+    assert len(said) == 1 and said[0].startswith("idle-trim@0.2 keeps 0.")
+    share = float(said[0].split("keeps ")[1].split()[0])
+    matched = f"random@{round(share, 2):g}"
+    assert said[0].endswith(f"read against {matched}")
+    jobs = [line for line in result.output.splitlines() if "-m frameskip.ab " in line]
+    assert len(jobs) == 4  # full-frame, idle-trim@0.2, random@0.2 and the matched random
+    names = sorted(p.name.split("-seed")[0] for p in (out / "runs").iterdir())
+    assert names == sorted(
+        ["full-frame", "idle-trim-r0.2", "random-r0.2", matched.replace("@", "-r")]
+    )
+    assert (out / "selections" / "idle-trim").is_dir()
+
+
 def _attempts(run):
     path = run / "attempts.log"
     lines = path.read_text().splitlines() if path.exists() else []

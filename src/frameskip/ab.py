@@ -2,9 +2,14 @@
 
 A study is a set of runs, one per (arm, seed). An arm is a view: full-frame (always there),
 and each preset at each ratio (``random`` at each ratio too, the control every preset is
-read against). Every run trains with ``frameskip-lerobot-train`` (LeRobot's own training
-script) with the same flags, the same ``--seed`` per seed (same initialisation, same data
-order) and the same schedule; only ``--frameskip.preset`` / ``--frameskip.ratio`` differ.
+read against). A preset whose selection keeps a share of the training frames more than
+:data:`MATCH_TOLERANCE` away from its nominal ratio (``idle-trim`` keeps every frame that is
+not near-static, whatever the ratio; ``full`` cannot keep fewer than its forced frames) is
+read against ``random`` at the share it actually keeps, an arm added for it
+(:func:`plan_arms` with ``achieved``, measured by :func:`selection_ratios`). Every run
+trains with ``frameskip-lerobot-train`` (LeRobot's own training script) with the same
+flags, the same ``--seed`` per seed (same initialisation, same data order) and the same
+schedule; only ``--frameskip.preset`` / ``--frameskip.ratio`` differ.
 Full-frame is ratio 1.0 on the same code path.
 
 Each run is a directory ``<out>/runs/<arm>-seed<k>-<digest>``, the digest (16 hex) over its
@@ -24,8 +29,8 @@ Evaluation, the same for every arm:
   action error per episode, a proxy for task success, not a measure of it.
 
 :func:`study_table` pairs the runs by seed (:func:`frameskip.stats.paired_delta`): per arm
-the difference to full-frame and to ``random`` at the same ratio, with the paired 95%
-t-interval, the MDE and the reading.
+the difference to full-frame and to ``random`` at a matched ratio (:func:`control_for`),
+with the paired 95% t-interval, the MDE and the reading.
 
 The job of one run is ``python -m frameskip.ab <run dir>`` (:func:`job_command`); the local
 executor runs them one after another, ``--print-jobs`` prints them for any scheduler, and
@@ -43,10 +48,11 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import xxhash
 
 from frameskip.config import PRESETS
@@ -56,6 +62,9 @@ from frameskip.stats import paired_delta, reading
 
 FULL_FRAME = "full-frame"
 RANDOM = "random"
+MATCH_TOLERANCE = 0.05
+"""Two selections are compared only where the shares of frames they keep differ by at most
+this much (docs/results.md §11.1)."""
 RESULT = "result.json"
 CONFIG = "config.json"
 SUCCESS, LOSS, ACTION_ERROR = "success", "loss", "action_error"
@@ -69,30 +78,104 @@ PROXY_NOTE = (
 
 @dataclass(frozen=True)
 class Arm:
-    """A FrameSkip view: ``preset`` at ``ratio`` (ratio 1.0: full-frame, whatever preset)."""
+    """A FrameSkip view: ``preset`` at ``ratio`` (ratio 1.0: full-frame, whatever preset).
+
+    ``achieved``: the share of the training frames the view keeps, where it was measured
+    (None: taken as ``ratio``); not part of the arm's name or of a run's digest."""
 
     preset: str
     ratio: float
+    achieved: float | None = field(default=None, compare=False)
 
     @property
     def name(self) -> str:
         return FULL_FRAME if self.ratio == 1.0 else f"{self.preset}@{self.ratio:g}"
 
+    @property
+    def kept(self) -> float:
+        """The share of frames the view keeps: ``achieved``, else ``ratio``."""
+        return self.ratio if self.achieved is None else self.achieved
 
-def plan_arms(presets: Sequence[str], ratios: Sequence[float], random: bool = True) -> list[Arm]:
+
+def plan_arms(
+    presets: Sequence[str],
+    ratios: Sequence[float],
+    random: bool = True,
+    achieved: dict[tuple[str, float], float] | None = None,
+) -> list[Arm]:
     """Full-frame, then every preset at every ratio (``random`` added unless ``random`` is
-    False). Ratios in (0, 1); presets among :data:`frameskip.config.PRESETS`."""
+    False). Ratios in (0, 1); presets among :data:`frameskip.config.PRESETS`.
+
+    ``achieved``: ``{(preset, ratio): share of the training frames kept}``
+    (:func:`selection_ratios`). Where a preset's share is more than :data:`MATCH_TOLERANCE`
+    from ``ratio``, ``random`` at that share (to two decimals) is added after the ratio's
+    arms as its matched control, unless ``random`` is False or the share is within the
+    tolerance of 1.0 (full-frame is then the control: :func:`control_for`)."""
     for name in presets:
         if name not in PRESETS:
             raise ValueError(f"unknown preset {name!r}; expected one of {', '.join(PRESETS)}")
     for r in ratios:
         if not 0 < check_ratio(r) < 1:
             raise ValueError(f"an A/B ratio must be in (0, 1) (1.0 is full-frame), got {r!r}")
+    achieved = achieved or {}
     names = list(dict.fromkeys([*presets, *([RANDOM] if random else [])]))
     arms = [Arm("full", 1.0)]
     for r in sorted(set(float(x) for x in ratios)):
-        arms += [Arm(name, r) for name in names]
+        row = [Arm(name, r, achieved.get((name, r))) for name in names]
+        arms += row
+        if not random:
+            continue
+        for arm in row:
+            share = round(arm.kept, 2)
+            near_all = 1.0 - arm.kept <= MATCH_TOLERANCE + 1e-9
+            if abs(arm.kept - r) > MATCH_TOLERANCE and not near_all:
+                matched = Arm(RANDOM, max(share, 0.01))
+                if all(a.name != matched.name for a in arms):
+                    arms.append(matched)
     return arms
+
+
+def control_for(arm: Arm, arms: Sequence[Arm]) -> Arm | None:
+    """The ``random`` arm of ``arms`` a pruned preset arm is read against: the one whose
+    ratio is nearest the share ``arm`` keeps, within :data:`MATCH_TOLERANCE`; full-frame
+    where that share is within it of 1.0; None where neither is (no matched control)."""
+    if arm.ratio >= 1.0 or arm.preset == RANDOM:
+        return None
+    if 1.0 - arm.kept <= MATCH_TOLERANCE + 1e-9:
+        return Arm("full", 1.0)
+    candidates = [a for a in arms if a.preset == RANDOM and a.ratio < 1.0]
+    if not candidates:
+        return None
+    best = min(candidates, key=lambda a: (abs(a.ratio - arm.kept), a.ratio))
+    return best if abs(best.ratio - arm.kept) <= MATCH_TOLERANCE + 1e-9 else None
+
+
+def selection_ratios(
+    folder: str | os.PathLike,
+    presets: Sequence[str],
+    ratios: Sequence[float],
+    episodes: Sequence[int] | None = None,
+    out: str | os.PathLike | None = None,
+) -> dict[tuple[str, float], float]:
+    """``{(preset, ratio): share of the frames kept}`` for every preset but ``random`` (whose
+    share is its ratio), scored on the dataset folder's ``episodes`` (None: all) as
+    training will see them, no VAC (as ``frameskip-lerobot-train`` scores). Each preset's
+    cache is written under ``out/<preset>`` (None: the default cache location)."""
+    from frameskip.cache import Cache
+    from frameskip.sources import open_source
+
+    source = open_source(Path(folder), episodes=None if episodes is None else list(episodes))
+    wanted = sorted({float(r) for r in ratios})
+    shares: dict[tuple[str, float], float] = {}
+    for preset in dict.fromkeys(presets):
+        if preset == RANDOM:
+            continue
+        target = None if out is None else Path(out) / _slug(preset)
+        cache = Cache.build(source, config=preset, ratios=wanted, out=target)
+        total = int(np.sum(cache.lengths))
+        for r in wanted:
+            shares[(preset, r)] = int(cache.view(r).offsets[-1]) / total
+    return shares
 
 
 @dataclass(frozen=True)
@@ -417,9 +500,14 @@ def study_table(arms: Sequence[Arm], results: Sequence[dict], reps: int = 4000) 
                 "seeds": sorted(runs),
                 "mean": (sum(sum(v) / len(v) for v in runs.values()) / len(runs) if runs else None),
             }
+            if arm.achieved is not None:
+                row["achieved"] = arm.achieved
             baselines = {"vs_full": FULL_FRAME}
             if arm.ratio < 1.0 and arm.preset != RANDOM:
-                baselines["vs_random"] = Arm(RANDOM, arm.ratio).name
+                control = control_for(arm, arms)
+                row["control"] = None if control is None else control.name
+                if control is not None and control.name != FULL_FRAME:
+                    baselines["vs_random"] = control.name
             for key, other in baselines.items():
                 if arm.name == FULL_FRAME or other not in by_arm:
                     continue
@@ -439,6 +527,15 @@ def _interval(p: dict | None) -> str:
     return f"{p['mean']:+.3f} [{p['t_lo']:+.3f}, {p['t_hi']:+.3f}]{mde}: {p['reading']}"
 
 
+def _keeps(row: dict) -> str:
+    """The share an arm keeps, for the table: measured where it was, else its ratio."""
+    if "achieved" in row:
+        return f"{row['achieved']:.3f}"
+    if row["arm"] == FULL_FRAME:
+        return "1"
+    return row["arm"].rsplit("@", 1)[-1]
+
+
 def table_lines(table: dict, proxy: bool) -> list[str]:
     """The table as text lines (one block per metric)."""
     lines = []
@@ -446,13 +543,16 @@ def table_lines(table: dict, proxy: bool) -> list[str]:
         direction = "higher is better" if block["higher_is_better"] else "lower is better"
         lines.append(f"{metric} ({direction}); difference = arm - baseline, paired 95% t-interval")
         width = max(len(r["arm"]) for r in block["rows"])
-        lines.append(f"  {'arm':<{width}}  seeds  mean     vs full-frame / vs random")
+        lines.append(f"  {'arm':<{width}}  keeps  seeds  mean     vs full-frame / vs random")
         for row in block["rows"]:
             mean = "-" if row["mean"] is None else f"{row['mean']:.3f}"
-            text = f"  {row['arm']:<{width}}  {len(row['seeds']):>5}  {mean:<7}"
+            keeps = _keeps(row)
+            text = f"  {row['arm']:<{width}}  {keeps:>5}  {len(row['seeds']):>5}  {mean:<7}"
             parts = [_interval(row.get("vs_full"))] if "vs_full" in row else []
             if "vs_random" in row:
-                parts.append("vs random " + _interval(row.get("vs_random")))
+                parts.append(f"vs {row['control']} " + _interval(row.get("vs_random")))
+            elif row.get("control", "") is None:
+                parts.append(f"vs random: none within {MATCH_TOLERANCE:g} of its share")
             lines.append(text + "  " + " | ".join(parts) if parts else text)
         lines.append("")
     if proxy:

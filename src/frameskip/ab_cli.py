@@ -16,6 +16,7 @@ from frameskip.ab import (
     plan_arms,
     read_result,
     run_local,
+    selection_ratios,
     study_table,
     submit_slurm,
     table_lines,
@@ -133,8 +134,9 @@ def _split_args(extra: list[str]) -> tuple[list[str], list[str]]:
 def ab(ctx: click.Context, **opts) -> None:
     """Paired A/B of FrameSkip views through LeRobot's own training and evaluation.
 
-    Every arm (full-frame; each --preset at each ratio; random at each ratio) trains over
-    --seeds paired seeds with frameskip-lerobot-train; other flags go to lerobot-train
+    Every arm (full-frame; each --preset at each ratio; random at each ratio, and at the
+    share a preset keeps where that is more than 0.05 from its ratio) trains over --seeds
+    paired seeds with frameskip-lerobot-train; other flags go to lerobot-train
     (--policy.*), or to lerobot-eval (--env.*, --eval.*). Prints the paired table once
     every run is finished; run the same command again to resume.
     """
@@ -155,11 +157,15 @@ def ab(ctx: click.Context, **opts) -> None:
             )
         train_episodes = [e for e in range(n_episodes) if e not in set(held)]
     steps = opts["steps"]
+    out = Path(opts["out"]).resolve()
+    achieved = _selection_shares(folder, opts["presets"], opts["ratios"], train_episodes, out)
+    arms = plan_arms(opts["presets"], opts["ratios"], not opts["no_random"], achieved)
+    _echo_shares(arms)
     study = Study(
         dataset=repo,
         root=root,
-        out=str(Path(opts["out"]).resolve()),
-        arms=tuple(plan_arms(opts["presets"], opts["ratios"], random=not opts["no_random"])),
+        out=str(out),
+        arms=tuple(arms),
         seeds=tuple(range(opts["seeds"])),
         steps=steps,
         warmup_steps=(
@@ -190,6 +196,33 @@ def ab(ctx: click.Context, **opts) -> None:
     except RuntimeError as err:
         raise click.ClickException(str(err)) from None
     _report(study, runs)
+
+
+def _selection_shares(folder: Path, presets, ratios, episodes, out: Path) -> dict:
+    """Each preset's share of the training frames at each ratio, scored once into
+    ``out/selections`` (seconds: actions only); a dataset that cannot be scored is one line."""
+    if all(p == "random" for p in presets):
+        return {}
+    try:
+        return selection_ratios(folder, presets, ratios, episodes, out / "selections")
+    except (ValueError, OSError, RuntimeError) as err:
+        raise click.ClickException(f"scoring {folder} for the arms' shares failed: {err}") from None
+
+
+def _echo_shares(arms) -> None:
+    """One line per preset arm whose share is not its ratio, naming its matched control."""
+    from frameskip.ab import control_for
+
+    for arm in arms:
+        if arm.achieved is None or abs(arm.achieved - arm.ratio) < 0.005:
+            continue
+        control = control_for(arm, arms)
+        against = (
+            "no random arm within 0.05 of it (--no-random): read against full-frame only"
+            if control is None
+            else f"read against {control.name}"
+        )
+        click.echo(f"{arm.name} keeps {arm.achieved:.3f} of the training frames: {against}")
 
 
 def _submit(runs, out: Path, parameters: str) -> None:
