@@ -9,6 +9,8 @@
 #
 #   benchmarks/metaworld/run_tradeoff.sh                       # from the repository root
 #   SEEDS="8,9 10,11" ONLY=idle VARIANTS=full-frame,coverage benchmarks/metaworld/run_tradeoff.sh
+# (seeds 8-15: the extension of §11.1's sequential rule; `frameskip bench tradeoff` lists
+# the comparisons it extends)
 set -euo pipefail
 PYTHON=${PYTHON:-python}
 WORKERS=${WORKERS:-2}
@@ -33,7 +35,9 @@ import shutil, sys
 from pathlib import Path
 from frameskip_metaworld.config import get_config
 from frameskip_metaworld.runner import run_file_name
+from frameskip_metaworld.tradeoff import EXTEND_SEEDS
 cfg, out, published = get_config(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3])
+cfg = cfg.replace(seeds=tuple(range(EXTEND_SEEDS)))  # the extension's seeds too
 # D1 shares OUT with the converged study: the runs published there are not copied again
 # (D4's runs have the same names but their own OUT, and are all published)
 shared = Path("docs/results/converged/runs") if cfg.name == "tradeoff" else None

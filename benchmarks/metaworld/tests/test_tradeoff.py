@@ -129,22 +129,55 @@ def test_reading_finds_a_positive_arm_only_against_every_baseline():
     assert entry["reading"]["arms"][IDLE_TRIM]["verdict"] == "positive"
 
 
+def _noisy(index: dict) -> dict:
+    """random@0.3 equal to full-frame but for a +-0.2 seed noise: its interval includes 0 and
+    its MDE exceeds 0.06."""
+    for rec in index.values():
+        if rec["spec"]["variant"] == "random" and rec["spec"]["ratio"] == 0.3:
+            shift = 0.2 if rec["spec"]["seed"] % 2 else -0.2
+            k = int(round((0.5 + shift) * EPISODES))
+            for c in rec["checkpoints"]:
+                for t in TASKS:
+                    c["episodes"][t]["success"] = [True] * k + [False] * (EPISODES - k)
+    return index
+
+
+def test_an_extended_comparison_reads_the_further_seeds_and_no_other_does():
+    cfg = _cfg()  # design: seeds 0-3
+    more = _noisy(_index(_cfg(seeds=tuple(range(8))), {"random@0.3": 0.0, "full@0.2": -0.1}))
+    # seeds 4-7 exist for the flagged pair (random@0.3, full-frame) and for full@0.2
+    extra = ("random-r0.3", "full-frame", "full-r0.2")
+    index = {
+        k: v for k, v in more.items() if int(k.rsplit("seed", 1)[1]) < 4 or k.startswith(extra)
+    }
+    (entry,) = build_tradeoff(cfg, index, reps=200)
+    arms = {a["label"]: a for a in entry["arms"]}
+    assert arms["random@0.3"]["paired"][-1]["n_seeds"] == 8  # flagged at 4 seeds: extended
+    assert arms["full@0.2"]["paired"][-1]["n_seeds"] == 4  # not flagged: the design's seeds
+    assert arms["full@0.2"]["n_seeds"][-1] == 8 and arms[FULL_FRAME]["n_seeds"][-1] == 8
+    flags = {(x["arm"], x["against"]): x["n_seeds"] for x in entry["reading"]["extend"]}
+    assert flags[("random@0.3", "full-frame")] == 8  # of 16: still listed
+    assert flags[("random@0.3", IDLE_TRIM)] == 4  # flagged too, but idle-trim has 4 seeds
+    text = "\n".join(tradeoff_markdown([entry], "T"))
+    assert "random@0.3 vs full-frame (8 of 16 seeds in)" in text
+
+
+def test_an_arm_short_of_the_design_seeds_is_interim():
+    cfg = _cfg()
+    index = {k: v for k, v in _index(cfg, {"coverage@0.1": 0.2}).items()}
+    index = {k: v for k, v in index.items() if not (k.startswith("coverage") and k.endswith("3"))}
+    (entry,) = build_tradeoff(cfg, index, reps=200)
+    verdict = entry["reading"]["arms"]["coverage@0.1"]["verdict"]
+    assert verdict == "interim (positive so far)" and not entry["reading"]["complete"]
+
+
 def test_reading_refutes_a_flat_loss_and_asks_to_extend_open_comparisons():
     cfg = _cfg()
     (entry,) = build_tradeoff(cfg, _index(cfg, {"full@0.2": -0.15}), reps=200)
     reading = entry["reading"]
     assert reading["plateau"]["plateaued"]
     assert reading["arms"]["full@0.2"]["verdict"] == "refuted"
-    # arms equal to full-frame but for seed noise: interval includes 0 and MDE > 0.06
-    noisy = _index(cfg, {"random@0.3": 0.0})
-    for rec in noisy.values():
-        if rec["spec"]["variant"] == "random" and rec["spec"]["ratio"] == 0.3:
-            seed = rec["spec"]["seed"]
-            shift = 0.2 if seed % 2 else -0.2
-            for c in rec["checkpoints"]:
-                for t in TASKS:
-                    k = int(round((0.5 + shift) * EPISODES))
-                    c["episodes"][t]["success"] = [True] * k + [False] * (EPISODES - k)
+    noisy = _noisy(_index(cfg, {"random@0.3": 0.0}))
     (entry,) = build_tradeoff(cfg, noisy, reps=200)
     extend = {(x["arm"], x["against"]) for x in entry["reading"]["extend"]}
     assert ("random@0.3", "full-frame") in extend

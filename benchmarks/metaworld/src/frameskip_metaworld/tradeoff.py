@@ -78,7 +78,9 @@ def _achieved(runs: Sequence[dict]) -> float | None:
 def _arm(cfg: BenchConfig, index: dict, variant: str, ratio: float, steps: int, marks) -> dict:
     tasks = list(cfg.collect.tasks)
     warmup = cfg.warmup_steps(steps)
-    runs = arm_runs(index, variant, ratio, warmup, steps, cfg.seeds_for(steps))
+    # every seed up to EXTEND_SEEDS: an extended comparison reads the seeds beyond the design's
+    seeds = tuple(dict.fromkeys([*cfg.seeds_for(steps), *range(EXTEND_SEEDS)]))
+    runs = arm_runs(index, variant, ratio, warmup, steps, seeds)
     by_step = success_by_step(runs, tasks, marks)
     first_move: list[float] = []
     for run in runs:
@@ -117,44 +119,84 @@ def matched_random(arm: dict, arms: Sequence[dict]) -> dict | None:
     return best[1] if best else None
 
 
+COMPARISONS: tuple[tuple[str, str], ...] = (
+    ("paired", FULL_FRAME),
+    ("paired_random", RANDOM),
+    ("paired_idle_trim", IDLE_TRIM),
+)
+"""(arm key, baseline name as the reading names it) of the three comparisons an arm has."""
+
+
 def build_tradeoff(cfg: BenchConfig, index: dict[str, dict], reps: int = 2000) -> list[dict]:
     """One entry per budget: every arm's curve, its paired differences per checkpoint to
     full-frame (``paired``), to its matched random (``paired_random``, ``random_match``)
-    and to idle-trim (``paired_idle_trim``), and the reading (:func:`tradeoff_reading`)."""
-    out = []
-    for steps in cfg.budgets:
-        marks = list(cfg.checkpoint_steps(steps))
-        arms = [_arm(cfg, index, v, r, steps, marks) for v, r in arm_cells(cfg)]
-        base = next((a for a in arms if a["variant"] == FULL_FRAME), None)
-        trim = next((a for a in arms if a["variant"] == IDLE_TRIM), None)
-        for arm in arms:
-            rand = None if arm["variant"] == RANDOM else matched_random(arm, arms)
-            arm["random_match"] = rand["label"] if rand else None
-            for key, other in (
-                ("paired", base),
-                ("paired_random", rand),
-                ("paired_idle_trim", trim),
-            ):
-                if other is None or other is arm or (key != "paired" and arm is base):
-                    arm[key] = None
-                    continue
-                arm[key] = [
-                    paired_delta(arm["_by_step"][m], other["_by_step"][m], reps=reps) for m in marks
-                ]
-        entry = {
-            "steps": steps,
-            "warmup": cfg.warmup_steps(steps),
-            "checkpoints": marks,
-            "seeds": list(cfg.seeds_for(steps)),
-            "regime": cfg.collect.regime,
-            "vac": cfg.vac,
-            "arms": arms,
-        }
-        entry["reading"] = tradeoff_reading(entry)
-        for arm in arms:
-            arm.pop("_by_step")
-        out.append(entry)
-    return out
+    and to idle-trim (``paired_idle_trim``), and the reading (:func:`tradeoff_reading`).
+
+    Sequential, as §11.1 fixes it: every comparison is made on the design's seeds first;
+    those the rule extends (interval includes 0, MDE > :data:`MDE_TARGET`) are made again
+    over every seed both arms have, up to :data:`EXTEND_SEEDS`, and keep their place in
+    ``reading["extend"]`` (with the seeds they have) until they reach it. An arm's own
+    success is over all its seeds."""
+    return [_budget(cfg, index, steps, reps) for steps in cfg.budgets]
+
+
+def _budget(cfg: BenchConfig, index: dict[str, dict], steps: int, reps: int) -> dict:
+    marks = list(cfg.checkpoint_steps(steps))
+    design = set(cfg.seeds_for(steps))
+    arms = [_arm(cfg, index, v, r, steps, marks) for v, r in arm_cells(cfg)]
+    base = next((a for a in arms if a["variant"] == FULL_FRAME), None)
+    trim = next((a for a in arms if a["variant"] == IDLE_TRIM), None)
+    for arm in arms:
+        rand = None if arm["variant"] == RANDOM else matched_random(arm, arms)
+        arm["random_match"] = rand["label"] if rand else None
+        others = (
+            {} if arm is base else {"paired": base, "paired_random": rand, "paired_idle_trim": trim}
+        )
+        arm["_baselines"] = {k: o for k, o in others.items() if o is not None and o is not arm}
+        for key, _ in COMPARISONS:
+            arm[key] = _compare(arm, key, marks, design, reps)
+    entry = {
+        "steps": steps,
+        "warmup": cfg.warmup_steps(steps),
+        "checkpoints": marks,
+        "seeds": list(cfg.seeds_for(steps)),
+        "regime": cfg.collect.regime,
+        "vac": cfg.vac,
+        "arms": arms,
+    }
+    flagged = tradeoff_reading(entry)["extend"]
+    wanted = {(x["arm"], x["against"]) for x in flagged}
+    keys = {name: key for key, name in COMPARISONS}
+    for arm in arms:
+        for key, against in COMPARISONS:
+            if (arm["label"], against) in wanted:
+                arm[key] = _compare(arm, key, marks, None, reps)
+    reading = tradeoff_reading(entry)
+    by_label = {a["label"]: a for a in arms}
+    reading["extend"] = []
+    for x in flagged:
+        now = _final(by_label[x["arm"]], keys[x["against"]])
+        reading["extend"].append({**x, "n_seeds": now["n_seeds"] if now else 0})
+    entry["reading"] = reading
+    for arm in arms:
+        arm.pop("_baselines")
+        arm.pop("_by_step")
+    return entry
+
+
+def _compare(arm: dict, key: str, marks: Sequence[int], seeds: set[int] | None, reps: int):
+    """The paired differences per checkpoint of ``arm`` to its baseline ``key`` over
+    ``seeds`` (None: every seed both have); None where it has no such baseline."""
+    other = arm["_baselines"].get(key)
+    if other is None:
+        return None
+    mine, theirs = arm["_by_step"], other["_by_step"]
+    return [paired_delta(_only(mine[m], seeds), _only(theirs[m], seeds), reps=reps) for m in marks]
+
+
+def _only(by_seed: dict, seeds: set[int] | None) -> dict:
+    """``by_seed`` restricted to ``seeds`` (None: all of it)."""
+    return dict(by_seed) if seeds is None else {k: v for k, v in by_seed.items() if k in seeds}
 
 
 def _final(arm: dict, key: str) -> dict | None:
@@ -172,7 +214,8 @@ def tradeoff_reading(entry: dict) -> dict:
       itself; a selection arm with no matched random cannot be positive);
     * *refuted* for an arm if full-frame has plateaued and the arm's upper t bound against
       full-frame is below :data:`REFUTE_BOUND` at the last two checkpoints;
-    * otherwise *inconclusive* (*pending* while the arm has no finished run);
+    * otherwise *inconclusive* (*pending* while the arm has no finished run, *interim* while
+      it has fewer than the design's seeds);
     * ``extend``: comparisons (arm, baseline) at the final checkpoint, with the design's
       seeds in, whose 95% t-interval includes 0 and whose MDE exceeds :data:`MDE_TARGET`, to
       be run to :data:`EXTEND_SEEDS`.
@@ -202,10 +245,11 @@ def tradeoff_reading(entry: dict) -> dict:
             and len(highs) == 2
             and all(h is not None and h < REFUTE_BOUND for h in highs)
         )
+        verdict = "positive" if positive else "refuted" if refuted else "inconclusive"
         if not arm["n_seeds"] or not arm["n_seeds"][-1]:
             verdict = "pending"  # no finished run yet
-        else:
-            verdict = "positive" if positive else "refuted" if refuted else "inconclusive"
+        elif arm["n_seeds"][-1] < n_design:
+            verdict = f"interim ({verdict} so far)"  # the reading waits for the design's seeds
         per_arm[arm["label"]] = {
             "verdict": verdict,
             "achieved": arm["achieved"],
@@ -222,7 +266,7 @@ def tradeoff_reading(entry: dict) -> dict:
                 and n_design <= p["n_seeds"] < EXTEND_SEEDS  # once the first seeds are in
             ):
                 extend.append({"arm": arm["label"], "against": name, "mde": p["mde"]})
-    complete = all(a["n_seeds"] and min(a["n_seeds"]) == n_design for a in arms)
+    complete = all(a["n_seeds"] and min(a["n_seeds"]) >= n_design for a in arms)
     return {
         "plateau": plateau,
         "arms": per_arm,
@@ -261,7 +305,8 @@ def tradeoff_markdown(entries: Sequence[dict], title: str) -> list[str]:
         )
         lines += [
             f"**{title}: {e['steps']} steps, warmup {e['warmup']}, {e['regime']} data, "
-            f"up to {len(e['seeds'])} seeds.** Task-averaged success at step "
+            f"{len(e['seeds'])} design seeds (a comparison the rule extends: up to "
+            f"{EXTEND_SEEDS}).** Task-averaged success at step "
             f"{reading['checkpoint']} (mean ± 95% t half-width over seeds) and paired "
             "differences (mean [95% t-interval]) to full-frame, to `random` at a matched "
             f"ratio (within {MATCH_TOLERANCE:g}) and to `idle-trim`; first move: the median "
@@ -307,7 +352,10 @@ def tradeoff_markdown(entries: Sequence[dict], title: str) -> list[str]:
             lines += [
                 "",
                 f"To extend to {EXTEND_SEEDS} seeds (interval includes 0, MDE > {MDE_TARGET:g}): "
-                + "; ".join(f"{x['arm']} vs {x['against']}" for x in reading["extend"])
+                + "; ".join(
+                    f"{x['arm']} vs {x['against']} ({x['n_seeds']} of {EXTEND_SEEDS} seeds in)"
+                    for x in reading["extend"]
+                )
                 + ".",
             ]
         lines.append("")
