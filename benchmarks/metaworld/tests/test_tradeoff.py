@@ -159,7 +159,11 @@ def test_an_extended_comparison_reads_the_further_seeds_and_no_other_does():
     assert flags[("random@0.3", "full-frame")] == 8  # of 16: still listed
     assert flags[("random@0.3", IDLE_TRIM)] == 4  # flagged too, but idle-trim has 4 seeds
     text = "\n".join(tradeoff_markdown([entry], "T"))
-    assert "random@0.3 vs full-frame (8 of 16 seeds in)" in text
+    assert "random@0.3 vs full-frame (8 of 16 seeds in)" in text and "Extended to" not in text
+    for flag in entry["reading"]["extend"]:  # once a comparison has its 16 seeds
+        flag["n_seeds"] = 16
+    text = "\n".join(tradeoff_markdown([entry], "T"))
+    assert "Extended to 16 seeds by the rule" in text and "To extend" not in text
 
 
 def test_an_arm_short_of_the_design_seeds_is_interim():

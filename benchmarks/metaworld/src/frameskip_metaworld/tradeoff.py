@@ -348,13 +348,23 @@ def tradeoff_markdown(entries: Sequence[dict], title: str) -> list[str]:
                     f"{_num(vs_full['mde'] if vs_full else None, '.3f')} |"
                 )
         lines += differences
-        if reading["extend"]:
+        done = [x for x in reading["extend"] if x["n_seeds"] >= EXTEND_SEEDS]
+        todo = [x for x in reading["extend"] if x["n_seeds"] < EXTEND_SEEDS]
+        rule = f"interval includes 0 at {len(e['seeds'])} seeds, MDE > {MDE_TARGET:g}"
+        if done:
             lines += [
                 "",
-                f"To extend to {EXTEND_SEEDS} seeds (interval includes 0, MDE > {MDE_TARGET:g}): "
+                f"Extended to {EXTEND_SEEDS} seeds by the rule ({rule}): "
+                + "; ".join(f"{x['arm']} vs {x['against']}" for x in done)
+                + ".",
+            ]
+        if todo:
+            lines += [
+                "",
+                f"To extend to {EXTEND_SEEDS} seeds ({rule}): "
                 + "; ".join(
                     f"{x['arm']} vs {x['against']} ({x['n_seeds']} of {EXTEND_SEEDS} seeds in)"
-                    for x in reading["extend"]
+                    for x in todo
                 )
                 + ".",
             ]
