@@ -10,13 +10,16 @@
 #   benchmarks/metaworld/run_tradeoff.sh                       # from the repository root
 #   SEEDS="8,9 10,11" ONLY=idle VARIANTS=full-frame,coverage benchmarks/metaworld/run_tradeoff.sh
 # (seeds 8-15: the extension of §11.1's sequential rule; `frameskip bench tradeoff` lists
-# the comparisons it extends)
+# the comparisons it extends, and ARMS names their arms:)
+#   SEEDS="8,9 10,11 12,13 14,15" ONLY=tradeoff \
+#     ARMS=coverage@0.05,random@0.05,coverage@0.2,idle-trim benchmarks/metaworld/run_tradeoff.sh
 set -euo pipefail
 PYTHON=${PYTHON:-python}
 WORKERS=${WORKERS:-2}
 SEEDS=${SEEDS:-"0,1 2,3 4,5 6,7"}
 ONLY=${ONLY:-}            # idle or tradeoff: one collection only
 VARIANTS=${VARIANTS:-}    # narrows the arms (variant names)
+ARMS=${ARMS:-}            # only these arms, as the tables name them (random@0.27, idle-trim)
 D1_OUT=${D1_OUT:-benchmarks/metaworld/bench-out/converged}
 D4_OUT=${D4_OUT:-benchmarks/metaworld/bench-out/idle}
 export MUJOCO_GL=${MUJOCO_GL:-egl} HF_HUB_OFFLINE=${HF_HUB_OFFLINE:-1}
@@ -28,7 +31,7 @@ run_config() {  # config out seeds
   [ "$config" = tradeoff ] && { cp -n docs/results/converged/runs/*-s12000-*.json "$out/runs/" 2>/dev/null || true; }
   echo "== $(date +%H:%M:%S) $config seeds $seeds (load: $(cut -d' ' -f1-3 /proc/loadavg))"
   "$PYTHON" -m frameskip_metaworld run --config "$config" --out "$out" --seeds "$seeds" \
-    --workers "$WORKERS" --no-table ${VARIANTS:+--variants "$VARIANTS"}
+    --workers "$WORKERS" --no-table ${VARIANTS:+--variants "$VARIANTS"} ${ARMS:+--only-arms "$ARMS"}
   # publish this configuration's runs (not the converged study's, which it only reads)
   "$PYTHON" - "$config" "$out" "$published" <<'PY'
 import shutil, sys

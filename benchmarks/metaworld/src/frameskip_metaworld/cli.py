@@ -14,13 +14,14 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import click
 from rich.console import Console
 
 from frameskip.fileio import write_json_atomic, write_text_atomic
-from frameskip_metaworld.config import CONFIGS, VARIANTS, BenchConfig, get_config
+from frameskip_metaworld.config import CONFIGS, FULL_FRAME, VARIANTS, BenchConfig, get_config
 
 console = Console()
 
@@ -96,6 +97,27 @@ _FIELDS = {
 }
 
 
+def _only_arms(cfg: BenchConfig, names: Sequence[str]) -> dict:
+    """The overrides that keep only the arms ``names`` (labels as the trade-off tables print
+    them: :func:`frameskip_metaworld.tradeoff.arm_label`) and no sweep; a name that is no
+    arm of ``cfg`` is a usage error listing the arms."""
+    from frameskip_metaworld.tradeoff import arm_cells, arm_label
+
+    cells = {arm_label(v, r): (v, r) for v, r in arm_cells(cfg)}
+    unknown = [n for n in names if n not in cells]
+    if unknown:
+        raise click.UsageError(
+            f"--only-arms: {', '.join(unknown)} is no arm of this configuration; its arms: "
+            + ", ".join(cells)
+        )
+    wanted = {cells[n] for n in names}
+    base = tuple(
+        v for v in cfg.variants if (v, 1.0 if v == FULL_FRAME else cfg.pruned_ratio) in wanted
+    )
+    arms = tuple(a for a in cfg.arms if (a[0], float(a[1])) in wanted)
+    return {"variants": base, "arms": arms, "sweep_budgets": ()}
+
+
 def configure(name: str, **over) -> BenchConfig:
     """A named configuration with command-line overrides (None leaves a field as is)."""
     import dataclasses
@@ -114,11 +136,14 @@ def configure(name: str, **over) -> BenchConfig:
     if seeds is not None and len(seeds) == 1 and seeds[0] > 0 and name != "smoke":
         seeds = tuple(range(seeds[0]))  # "--seeds 3" means seeds 0, 1, 2
     vac = over.pop("vac", None)
+    only = over.pop("only_arms", None)
     top = {k: v for k, v in {**over, "seeds": seeds}.items() if v is not None}
     if vac is not None:
         top["vac"] = None if vac in ("none", "off") else vac
     if "variants" in top and cfg.arms:  # narrows the extra (variant, ratio) arms too
         top["arms"] = tuple(a for a in cfg.arms if a[0] in top["variants"])
+    if only is not None:
+        top.update(_only_arms(cfg.replace(**top) if top else cfg, only))
     for section, values in sections.items():
         if values:
             top[section] = dataclasses.replace(getattr(cfg, section), **values)
@@ -215,6 +240,12 @@ def plan_options(f):
                 "--sweep-budgets",
                 callback=lambda c, p, v: _ints(v),
                 help="Budgets of the retention sweep (Table 3); '' for none.",
+            ),
+            click.option(
+                "--only-arms",
+                callback=lambda c, p, v: _names(v),
+                help="Only these arms, named as the trade-off tables name them (full-frame, "
+                "random@0.2, idle-trim, ...): the runs a sequential extension needs.",
             ),
             click.option(
                 "--variants",
