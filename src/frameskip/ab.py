@@ -126,13 +126,16 @@ def plan_arms(
         if not random:
             continue
         for arm in row:
-            share = round(arm.kept, 2)
-            near_all = 1.0 - arm.kept <= MATCH_TOLERANCE + 1e-9
-            if abs(arm.kept - r) > MATCH_TOLERANCE and not near_all:
-                matched = Arm(RANDOM, max(share, 0.01))
-                if all(a.name != matched.name for a in arms):
-                    arms.append(matched)
+            if not matched(arm.kept, r) and not matched(arm.kept, 1.0):
+                control = Arm(RANDOM, max(round(arm.kept, 2), 0.01))
+                if all(a.name != control.name for a in arms):
+                    arms.append(control)
     return arms
+
+
+def matched(a: float, b: float) -> bool:
+    """Whether two shares of kept frames are close enough to compare (:data:`MATCH_TOLERANCE`)."""
+    return abs(a - b) <= MATCH_TOLERANCE + 1e-9
 
 
 def control_for(arm: Arm, arms: Sequence[Arm]) -> Arm | None:
@@ -141,13 +144,13 @@ def control_for(arm: Arm, arms: Sequence[Arm]) -> Arm | None:
     where that share is within it of 1.0; None where neither is (no matched control)."""
     if arm.ratio >= 1.0 or arm.preset == RANDOM:
         return None
-    if 1.0 - arm.kept <= MATCH_TOLERANCE + 1e-9:
+    if matched(arm.kept, 1.0):
         return Arm("full", 1.0)
     candidates = [a for a in arms if a.preset == RANDOM and a.ratio < 1.0]
     if not candidates:
         return None
     best = min(candidates, key=lambda a: (abs(a.ratio - arm.kept), a.ratio))
-    return best if abs(best.ratio - arm.kept) <= MATCH_TOLERANCE + 1e-9 else None
+    return best if matched(best.ratio, arm.kept) else None
 
 
 def selection_ratios(

@@ -9,7 +9,9 @@ from pathlib import Path
 import click
 
 from frameskip.ab import (
+    MATCH_TOLERANCE,
     Study,
+    control_for,
     default_held_out,
     default_warmup,
     job_command,
@@ -211,14 +213,13 @@ def _selection_shares(folder: Path, presets, ratios, episodes, out: Path) -> dic
 
 def _echo_shares(arms) -> None:
     """One line per preset arm whose share is not its ratio, naming its matched control."""
-    from frameskip.ab import control_for
-
     for arm in arms:
         if arm.achieved is None or abs(arm.achieved - arm.ratio) < 0.005:
             continue
         control = control_for(arm, arms)
         against = (
-            "no random arm within 0.05 of it (--no-random): read against full-frame only"
+            f"no random arm within {MATCH_TOLERANCE:g} of it (--no-random): read against "
+            "full-frame only"
             if control is None
             else f"read against {control.name}"
         )

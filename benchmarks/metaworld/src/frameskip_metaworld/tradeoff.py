@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from frameskip.ab import MATCH_TOLERANCE, RANDOM, matched
 from frameskip_metaworld.config import FULL_FRAME, IDLE_TRIM, BenchConfig
 from frameskip_metaworld.tables import (
     MDE_TARGET,
@@ -37,9 +38,6 @@ from frameskip_metaworld.tables import (
 
 RATIO_TICKS = (0.05, 0.1, 0.2, 0.3, 0.5, 1.0)
 """The retention ratios marked on the figure's (log) axis."""
-MATCH_TOLERANCE = 0.05
-"""Two selections are compared only when their achieved ratios differ by at most this."""
-RANDOM = "random"
 EXTEND_SEEDS = 16
 """Seeds a comparison is extended to when its interval includes 0 and its MDE exceeds
 :data:`MDE_TARGET`."""
@@ -109,14 +107,15 @@ def matched_random(arm: dict, arms: Sequence[dict]) -> dict | None:
     """The ``random`` arm nearest ``arm`` in achieved ratio, within :data:`MATCH_TOLERANCE`."""
     if arm["achieved"] is None:
         return None
-    best = None
-    for other in arms:
-        if other["variant"] != RANDOM or other is arm or other["achieved"] is None:
-            continue
-        gap = abs(other["achieved"] - arm["achieved"])
-        if gap <= MATCH_TOLERANCE + 1e-9 and (best is None or gap < best[0]):
-            best = (gap, other)
-    return best[1] if best else None
+    near = [
+        o
+        for o in arms
+        if o["variant"] == RANDOM
+        and o is not arm
+        and o["achieved"] is not None
+        and matched(o["achieved"], arm["achieved"])
+    ]
+    return min(near, key=lambda o: abs(o["achieved"] - arm["achieved"]), default=None)
 
 
 COMPARISONS: tuple[tuple[str, str], ...] = (
