@@ -16,6 +16,7 @@ from frameskip.ab import (
     default_warmup,
     digest,
     eval_command,
+    nearest_match,
     plan_arms,
     read_config,
     selection_ratios,
@@ -85,6 +86,15 @@ def test_a_preset_that_keeps_another_share_gets_random_at_that_share():
     assert control_for(alone[1], alone) is None
     # the measured share is not part of the arm's identity (run digests are unchanged)
     assert Arm("full", 0.2, 0.23) == Arm("full", 0.2) and MATCH_TOLERANCE == 0.05
+
+
+def test_nearest_match_is_the_closest_share_within_the_tolerance():
+    assert nearest_match(0.27, [0.1, 0.2, 0.3]) == 2
+    assert nearest_match(0.25, [0.3, 0.2]) == 1  # a tie goes to the smaller share
+    assert nearest_match(0.2, [0.2, 0.2]) == 0  # then to the first
+    assert nearest_match(0.26, [0.2]) is None  # 0.06 away: beyond MATCH_TOLERANCE
+    assert nearest_match(0.25, [0.2]) == 0  # exactly the tolerance away: matched
+    assert nearest_match(0.5, []) is None
 
 
 def test_the_table_reads_a_preset_against_its_matched_random_arm():

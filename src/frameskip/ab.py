@@ -138,19 +138,25 @@ def matched(a: float, b: float) -> bool:
     return abs(a - b) <= MATCH_TOLERANCE + 1e-9
 
 
+def nearest_match(share: float, shares: Sequence[float]) -> int | None:
+    """The index of the value of ``shares`` nearest ``share`` within :data:`MATCH_TOLERANCE`
+    (ties: the smaller share, then the first); None where none is within it."""
+    near = [i for i, s in enumerate(shares) if matched(s, share)]
+    return min(near, key=lambda i: (abs(shares[i] - share), shares[i], i), default=None)
+
+
 def control_for(arm: Arm, arms: Sequence[Arm]) -> Arm | None:
     """The ``random`` arm of ``arms`` a pruned preset arm is read against: the one whose
-    ratio is nearest the share ``arm`` keeps, within :data:`MATCH_TOLERANCE`; full-frame
-    where that share is within it of 1.0; None where neither is (no matched control)."""
+    ratio is nearest the share ``arm`` keeps, within :data:`MATCH_TOLERANCE`
+    (:func:`nearest_match`); full-frame where that share is within it of 1.0; None where
+    neither is (no matched control)."""
     if arm.ratio >= 1.0 or arm.preset == RANDOM:
         return None
     if matched(arm.kept, 1.0):
         return Arm("full", 1.0)
     candidates = [a for a in arms if a.preset == RANDOM and a.ratio < 1.0]
-    if not candidates:
-        return None
-    best = min(candidates, key=lambda a: (abs(a.ratio - arm.kept), a.ratio))
-    return best if matched(best.ratio, arm.kept) else None
+    best = nearest_match(arm.kept, [a.ratio for a in candidates])
+    return None if best is None else candidates[best]
 
 
 def selection_ratios(

@@ -21,7 +21,7 @@ import click
 from rich.console import Console
 
 from frameskip.fileio import write_json_atomic, write_text_atomic
-from frameskip_metaworld.config import CONFIGS, FULL_FRAME, VARIANTS, BenchConfig, get_config
+from frameskip_metaworld.config import CONFIGS, VARIANTS, BenchConfig, get_config
 
 console = Console()
 
@@ -101,7 +101,7 @@ def _only_arms(cfg: BenchConfig, names: Sequence[str]) -> dict:
     """The overrides that keep only the arms ``names`` (labels as the trade-off tables print
     them: :func:`frameskip_metaworld.tradeoff.arm_label`) and no sweep; a name that is no
     arm of ``cfg`` is a usage error listing the arms."""
-    from frameskip_metaworld.tradeoff import arm_cells, arm_label
+    from frameskip_metaworld.tradeoff import arm_cells, arm_label, base_cell
 
     cells = {arm_label(v, r): (v, r) for v, r in arm_cells(cfg)}
     unknown = [n for n in names if n not in cells]
@@ -111,9 +111,7 @@ def _only_arms(cfg: BenchConfig, names: Sequence[str]) -> dict:
             + ", ".join(cells)
         )
     wanted = {cells[n] for n in names}
-    base = tuple(
-        v for v in cfg.variants if (v, 1.0 if v == FULL_FRAME else cfg.pruned_ratio) in wanted
-    )
+    base = tuple(v for v in cfg.variants if base_cell(cfg, v) in wanted)
     arms = tuple(a for a in cfg.arms if (a[0], float(a[1])) in wanted)
     return {"variants": base, "arms": arms, "sweep_budgets": ()}
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from frameskip.ab import MATCH_TOLERANCE, RANDOM, matched
+from frameskip.ab import MATCH_TOLERANCE, RANDOM, nearest_match
 from frameskip_metaworld.config import FULL_FRAME, IDLE_TRIM, BenchConfig
 from frameskip_metaworld.tables import (
     MDE_TARGET,
@@ -43,11 +43,17 @@ EXTEND_SEEDS = 16
 :data:`MDE_TARGET`."""
 
 
+def base_cell(cfg: BenchConfig, variant: str) -> tuple[str, float]:
+    """The (variant, ratio) arm a variant of ``cfg.variants`` names: full-frame at 1.0, any
+    other at ``cfg.pruned_ratio``."""
+    return (FULL_FRAME, 1.0) if variant == FULL_FRAME else (variant, cfg.pruned_ratio)
+
+
 def arm_cells(cfg: BenchConfig) -> list[tuple[str, float]]:
     """Every (variant, ratio) arm of ``cfg`` in table order, full-frame first (ratio 1.0)."""
     cells: list[tuple[str, float]] = []
     for variant in cfg.variants:
-        cell = (FULL_FRAME, 1.0) if variant == FULL_FRAME else (variant, cfg.pruned_ratio)
+        cell = base_cell(cfg, variant)
         if cell not in cells:
             cells.append(cell)
     for variant, ratio in cfg.arms:
@@ -104,18 +110,15 @@ def _arm(cfg: BenchConfig, index: dict, variant: str, ratio: float, steps: int, 
 
 
 def matched_random(arm: dict, arms: Sequence[dict]) -> dict | None:
-    """The ``random`` arm nearest ``arm`` in achieved ratio, within :data:`MATCH_TOLERANCE`."""
+    """The ``random`` arm nearest ``arm`` in achieved ratio, within :data:`MATCH_TOLERANCE`
+    (:func:`frameskip.ab.nearest_match`)."""
     if arm["achieved"] is None:
         return None
-    near = [
-        o
-        for o in arms
-        if o["variant"] == RANDOM
-        and o is not arm
-        and o["achieved"] is not None
-        and matched(o["achieved"], arm["achieved"])
+    candidates = [
+        o for o in arms if o["variant"] == RANDOM and o is not arm and o["achieved"] is not None
     ]
-    return min(near, key=lambda o: abs(o["achieved"] - arm["achieved"]), default=None)
+    best = nearest_match(arm["achieved"], [o["achieved"] for o in candidates])
+    return None if best is None else candidates[best]
 
 
 COMPARISONS: tuple[tuple[str, str], ...] = (
